@@ -1,0 +1,69 @@
+"""diffrast — a differentiable mesh renderer in JAX (OpenGL conventions, hard and soft z-buffer).
+
+The data flow, one module per stage (read them in this order):
+
+    scene        Scene, Mesh, Camera, lights, Material      render.py, mesh.py, camera.py, shading.py
+    transforms   model → world → eye → clip (4x4, p' = M @ p) transforms.py, matrix_stack.py,
+                                                             scene_graph.py
+    clipping     near plane in clip space (≤ 2 triangles)    clip.py
+    setup        window-space triangles, pixel boxes, slots  raster.py
+    visibility   z-buffer winners / soft candidates (no grad) visibility.py
+    fragments    barycentrics, depth, edge distance (grad)   fragments.py
+    shading      flat / Gouraud / Phong, Blinn or Phong spec surface.py, shading.py
+    blend        hard z-buffer or SoftRas aggregation        blend.py
+    image        RenderOutput (rgb, alpha, depth, normal)    render.py
+    loss, solver                                             the `fitting` package
+
+Conventions (docs/DESIGN.md): right-handed world, column vectors, camera looks down −z, NDC in
+[−1, 1], glViewport with pixel centres at +0.5, images returned top row first.
+"""
+
+from . import transforms as transforms
+from .camera import Camera as Camera
+from .camera import project as project
+from .clip import clip_near as clip_near
+from .fragments import Fragments as Fragments
+from .fragments import interpolate as interpolate
+from .io import load_image as load_image
+from .io import load_mesh as load_mesh
+from .io import save_gif as save_gif
+from .io import save_image as save_image
+from .io import save_mesh as save_mesh
+from .matrix_stack import MatrixStack as MatrixStack
+from .mesh import Mesh as Mesh
+from .mesh import face_areas as face_areas
+from .mesh import face_normals as face_normals
+from .mesh import merge_meshes as merge_meshes
+from .mesh import transform_mesh as transform_mesh
+from .mesh import vertex_normals as vertex_normals
+from .primitives import cube as cube
+from .primitives import default_object as default_object
+from .primitives import icosphere as icosphere
+from .primitives import torus as torus
+from .render import RenderOutput as RenderOutput
+from .render import RenderSettings as RenderSettings
+from .render import Scene as Scene
+from .render import plan_capacity as plan_capacity
+from .render import render as render
+from .scene_graph import Node as Node
+from .scene_graph import NodeTransform as NodeTransform
+from .scene_graph import bicycle as bicycle
+from .scene_graph import flatten as flatten
+from .scene_graph import world_matrices as world_matrices
+from .shading import AmbientLight as AmbientLight
+from .shading import DirectionalLight as DirectionalLight
+from .shading import Material as Material
+from .shading import PointLight as PointLight
+from .shading import illuminate as illuminate
+from .shading import sample_texture as sample_texture
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AmbientLight", "Camera", "DirectionalLight", "Fragments", "Material", "MatrixStack", "Mesh",
+    "Node", "NodeTransform", "PointLight", "RenderOutput", "RenderSettings", "Scene", "bicycle",
+    "clip_near", "cube", "default_object", "face_areas", "face_normals", "flatten", "icosphere",
+    "illuminate", "interpolate", "load_image", "load_mesh", "merge_meshes", "plan_capacity",
+    "project", "render", "sample_texture", "save_gif", "save_image", "save_mesh", "torus",
+    "transform_mesh", "transforms", "vertex_normals", "world_matrices",
+]

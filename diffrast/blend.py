@@ -1,0 +1,98 @@
+"""Blending: how the selected fragments become one pixel.
+
+* `hard_blend` — the z-buffer winner's colour (deferred shading, `O(P)`), background elsewhere.
+* `soft_blend` — SoftRas aggregation over every candidate pair of a pixel:
+
+      D_j   = sigmoid(s_j · d_j² / σ)       s_j = +1 inside, −1 outside; d_j in NDC units
+      z_j   = (far − depth_j)/(far − near)  normalised inverse depth (1 at the near plane)
+      w_j   = D_j · exp(z_j / γ),   w_b = exp(ε_b / γ)
+      rgb   = (Σ_j w_j c_j + w_b · background) / (Σ_j w_j + w_b)
+      alpha = 1 − Π_j (1 − D_j)
+
+  Pairs with `D_j < eps` (outside the cut-off radius `sqrt(σ·ln(1/eps − 1))`) are not
+  visited. So that skipping them is continuous (no jump of size `eps` when a pair crosses the
+  cut-off, which would spoil line searches and finite-difference checks), the coverage used is
+  `D'_j = (D_j − eps)/(1 − eps)` clipped at 0 — equal to SoftRas' `D_j` up to `eps` (1e-4 by
+  default) and exactly 0 at the cut-off. `1 − D'_j = (1 − D_j)/(1 − eps)` keeps `log(1 − D')`
+  exact and stable.
+
+  NDC distance units are pixels · 2/min(W, H) (the shorter image side spans [−1, 1], as in
+  PyTorch3D). The softmax is shifted by each pixel's max `z` (computed without gradient; the
+  shift cancels exactly) and `log(1 − D)` is evaluated as `−softplus(s·d²/σ)`, so no term
+  overflows or takes `log 0`. The aggregation scans over chunks of candidate slots with
+  `jax.checkpoint`, so reverse mode stores per-pixel accumulators, not per-pair residuals;
+  forward mode (jvp, jacfwd) works unchanged.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._numerics import safe_divide, safe_normalize
+from .fragments import make_fragments
+from .raster import Slots, Triangles, pixel_centres
+from .surface import Surface, shade
+from .visibility import chunked
+
+
+def hard_blend(tris: Triangles, winner: Int[Array, " P"], surface: Surface, material, lights,
+               width: int, height: int, background: Float[Array, "3"]):
+    """Colour, coverage, depth, normal and face index of the z-buffer winners."""
+    num_tris = tris.valid.shape[0]
+    covered = winner < num_tris
+    tri = jnp.minimum(winner, num_tris - 1)
+    rows, cols = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
+    p = pixel_centres(rows, cols, height, tris.xy.dtype)
+    frags = make_fragments(tris, tri, p, covered, with_distance=False)
+    rgb, normal, depth = shade(surface, frags, material, lights)
+    m = covered[:, None]
+    rgb = jnp.where(m, rgb, background)
+    normal = jnp.where(m, normal, 0)
+    depth = jnp.where(covered, depth, 0)
+    face = jnp.where(covered, frags.face, -1)
+    alpha = covered.astype(rgb.dtype)
+    return rgb, alpha, depth, normal, face
+
+
+def soft_blend(tris: Triangles, slots: Slots, cand: Bool[Array, " C"], inside: Bool[Array, " C"],
+               zmax: Float[Array, " P"], surface: Surface, material, lights, *, width: int,
+               height: int, chunk: int, sigma, gamma, eps, near, far, background,
+               background_depth):
+    """SoftRas aggregation (see the module docstring); returns `(rgb, alpha, depth, normal)`."""
+    num_pixels = width * height
+    dtype = tris.xy.dtype
+    px_to_ndc2 = (2.0 / min(width, height)) ** 2
+    zmax = jax.lax.stop_gradient(zmax)
+    xs = (chunked(slots.tri, chunk), chunked(slots.row, chunk), chunked(slots.col, chunk),
+          chunked(slots.pixel, chunk), chunked(cand, chunk), chunked(inside, chunk))
+
+    @jax.checkpoint
+    def body(acc, x):
+        tri, row, col, pixel, ok, ins = x
+        p = pixel_centres(row, col, height, dtype)
+        frags = make_fragments(tris, tri, p, ins, with_distance=True)
+        arg = frags.signed_dist2 * px_to_ndc2 / sigma
+        coverage = jnp.maximum(jax.nn.sigmoid(arg) - eps, 0) / (1 - eps)
+        log_uncovered = jnp.minimum(-jax.nn.softplus(arg) - jnp.log1p(-eps), 0)
+        rgb, normal, depth = shade(surface, frags, material, lights)
+        zn = (far - depth) / (far - near)
+        shift = zmax.at[pixel].get(mode="fill", fill_value=0)
+        expo = jnp.where(ok, jnp.minimum((zn - shift) / gamma, 30.0), 0)
+        wgt = jnp.where(ok, coverage * jnp.exp(expo), 0)
+        log_uncovered = jnp.where(ok, log_uncovered, 0)
+        rows = jnp.concatenate(
+            [wgt[:, None] * rgb, wgt[:, None], (wgt * depth)[:, None], wgt[:, None] * normal,
+             log_uncovered[:, None]], axis=-1)
+        return acc.at[pixel].add(rows, mode="drop"), None
+
+    acc0 = jnp.zeros((num_pixels, 9), dtype)
+    acc, _ = jax.lax.scan(body, acc0, xs)
+    w_bg = jnp.exp((background_depth - zmax) / gamma)
+    total = acc[:, 3] + w_bg
+    rgb = (acc[:, :3] + w_bg[:, None] * background) / total[:, None]
+    alpha = -jnp.expm1(acc[:, 8])
+    depth = safe_divide(acc[:, 4], acc[:, 3])
+    normal = safe_normalize(acc[:, 5:8])
+    return rgb, alpha, depth, normal

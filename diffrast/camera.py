@@ -1,0 +1,170 @@
+"""Cameras: a view matrix, a projection matrix and the image size (OpenGL conventions).
+
+`clip = projection @ view @ world`. The camera looks down −z of eye space with +y up; the
+window transform is glViewport(0, 0, width, height) and images are returned top row first
+(see docs/DESIGN.md). Constructors take the parameters users optimise (eye, target, fov, or an
+OpenCV K, R, t) so gradients flow from them into the matrices.
+
+OpenCV interop: OpenCV's camera frame is x right, y down, z forward, and its pixel (0, 0) has its
+centre at (0, 0) in pixel coordinates. So `R_gl = diag(1, −1, −1) · R_cv`, and the projection
+matrix is built so that a point with OpenCV pixel coordinates `(u, v)` lands at image
+coordinates `(u + 0.5, v + 0.5)`, i.e. exactly on pixel `(row = v, col = u)`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import transforms as tf
+from ._numerics import as_float
+
+
+def _check_size(width, height):
+    for name, v in (("width", width), ("height", height)):
+        if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+            raise ValueError(f"Camera {name} must be a positive int; got {v!r}")
+
+
+def _check_near_far(near, far):
+    try:
+        n, f = float(near), float(far)
+    except Exception:  # traced values are checked by the caller's own logic
+        return
+    if not (n > 0):
+        raise ValueError(f"Camera near must be > 0; got {n}")
+    if not (f > n):
+        raise ValueError(f"Camera far must be > near; got near={n}, far={f}")
+
+
+class Camera(eqx.Module):
+    """A pinhole (perspective) or orthographic camera.
+
+    **Fields:** `view` Float[4 4] world → eye, `projection` Float[4 4] eye → clip,
+    `near`, `far` the clip planes' distances (used to normalise depth in soft blending),
+    `width`, `height` the image size in pixels (static: they define shapes).
+    """
+
+    view: Float[Array, "4 4"]
+    projection: Float[Array, "4 4"]
+    near: Float[Array, ""]
+    far: Float[Array, ""]
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    def __init__(self, view, projection, near, far, width: int, height: int):
+        _check_size(width, height)
+        view, projection = as_float(view), as_float(projection)
+        for name, m in (("view", view), ("projection", projection)):
+            if m.shape != (4, 4):
+                raise ValueError(f"Camera {name} must be a 4x4 matrix; got shape {m.shape}")
+        _check_near_far(near, far)
+        self.view = view
+        self.projection = projection
+        self.near = as_float(near, view.dtype)
+        self.far = as_float(far, view.dtype)
+        self.width = width
+        self.height = height
+
+    # ---------------------------------------------------------------- constructors
+    @classmethod
+    def look_at(cls, eye, target, up=(0.0, 1.0, 0.0), *, fov_y=45.0, near=0.1, far=100.0,
+                width: int = 256, height: int = 256) -> Camera:
+        """Perspective camera at `eye` looking at `target` (gluLookAt + gluPerspective).
+
+        `fov_y` is the full vertical field of view in **degrees**.
+        """
+        _check_size(width, height)
+        _check_near_far(near, far)
+        try:
+            fv = float(fov_y)
+            if not 0 < fv < 180:
+                raise ValueError(f"Camera fov_y must be in (0, 180) degrees; got {fv}")
+        except TypeError:
+            pass
+        eye, target, up = as_float(eye), as_float(target), as_float(up)
+        fov = as_float(fov_y, eye.dtype) * (math.pi / 180)
+        view = tf.look_at(eye, target, up)
+        proj = tf.perspective(fov, width / height, as_float(near, eye.dtype),
+                              as_float(far, eye.dtype))
+        return cls(view, proj, near, far, width, height)
+
+    @classmethod
+    def orthographic_look_at(cls, eye, target, up=(0.0, 1.0, 0.0), *, height_world=2.0,
+                             near=0.1, far=100.0, width: int = 256,
+                             height: int = 256) -> Camera:
+        """Orthographic camera (glOrtho) whose image height spans `height_world` world units."""
+        _check_size(width, height)
+        _check_near_far(near, far)
+        eye, target, up = as_float(eye), as_float(target), as_float(up)
+        h = as_float(height_world, eye.dtype) / 2
+        w = h * (width / height)
+        view = tf.look_at(eye, target, up)
+        proj = tf.ortho(-w, w, -h, h, as_float(near, eye.dtype), as_float(far, eye.dtype))
+        return cls(view, proj, near, far, width, height)
+
+    @classmethod
+    def from_opencv(cls, K, R, t, *, width: int, height: int, near=0.1, far=100.0) -> Camera:
+        """Camera from OpenCV intrinsics `K` [3 3] and extrinsics `R` [3 3], `t` [3].
+
+        `x_cam = R @ x_world + t` in OpenCV's frame (x right, y down, z forward); pixel
+        `(u, v) = (K @ x_cam)[:2] / z`, with pixel centres at integers.
+        """
+        _check_size(width, height)
+        _check_near_far(near, far)
+        K, R, t = as_float(K), as_float(R), as_float(t)
+        if K.shape != (3, 3) or R.shape != (3, 3) or t.shape != (3,):
+            raise ValueError(f"Camera.from_opencv expects K [3,3], R [3,3], t [3]; got "
+                             f"{K.shape}, {R.shape}, {t.shape}")
+        flip = jnp.diag(jnp.array([1.0, -1.0, -1.0], K.dtype))
+        view = jnp.eye(4, dtype=K.dtype)
+        view = view.at[:3, :3].set(flip @ R).at[:3, 3].set(flip @ t)
+        n, f = as_float(near, K.dtype), as_float(far, K.dtype)
+        fx, s, cx = K[0, 0], K[0, 1], K[0, 2]
+        fy, cy = K[1, 1], K[1, 2]
+        zero = jnp.zeros((), K.dtype)
+        proj = jnp.stack([
+            jnp.stack([2 * fx / width, -2 * s / width, 1 - (2 * cx + 1) / width, zero]),
+            jnp.stack([zero, 2 * fy / height, (2 * cy + 1) / height - 1, zero]),
+            jnp.stack([zero, zero, -(f + n) / (f - n), -2 * f * n / (f - n)]),
+            jnp.stack([zero, zero, -jnp.ones((), K.dtype), zero]),
+        ])
+        return cls(view, proj, near, far, width, height)
+
+    # ---------------------------------------------------------------- derived values
+    def to_opencv(self):
+        """`(K, R, t)` of this (perspective) camera in OpenCV's conventions."""
+        p, w, h = self.projection, self.width, self.height
+        fx = p[0, 0] * w / 2
+        s = -p[0, 1] * w / 2
+        cx = ((1 - p[0, 2]) * w - 1) / 2
+        fy = p[1, 1] * h / 2
+        cy = ((1 + p[1, 2]) * h - 1) / 2
+        one, zero = jnp.ones_like(fx), jnp.zeros_like(fx)
+        K = jnp.stack([jnp.stack([fx, s, cx]), jnp.stack([zero, fy, cy]),
+                       jnp.stack([zero, zero, one])])
+        flip = jnp.diag(jnp.array([1.0, -1.0, -1.0], p.dtype))
+        R = flip @ self.view[:3, :3]
+        t = flip @ self.view[:3, 3]
+        return K, R, t
+
+    @property
+    def eye(self) -> Float[Array, "3"]:
+        """World-space centre of projection (the view matrix's inverse applied to the origin)."""
+        origin = jnp.zeros((4,), self.view.dtype).at[3].set(1)
+        h = jnp.linalg.solve(self.view, origin)
+        return h[:3] / h[3]
+
+
+def project(camera: Camera, points: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
+    """World points → window coordinates `(x_w, y_w, z_w)`: origin bottom-left, depth in [0, 1].
+
+    Image pixel `(row, col)` has its centre at `(col + 0.5, H − row − 0.5)`.
+    """
+    clip = tf.transform_points_homogeneous(camera.projection @ camera.view, points)
+    ndc = tf.perspective_divide(clip)
+    win = tf.transform_points(tf.viewport(0, 0, camera.width, camera.height), ndc)
+    return win

@@ -1,0 +1,265 @@
+"""The one render entry point: composition of the stages, nothing else.
+
+    scene ─ transforms ─ clip ─ setup ─ fragment slots ─ visibility ─ fragments ─ shading ─ blend
+
+`render(scene, settings)` is jit-compiled, differentiable in every float leaf of the scene and
+settings (grad, jvp, jacfwd, jacrev) and `vmap`-able over cameras, lights and materials.
+
+Fragment capacity: the number of (pixel, triangle) candidate slots is a static shape. With
+`capacity=None` and concrete inputs, `render` plans it on the host from the scene (a cheap
+O(F) pass), rounded up to a power of two so small changes never recompile. Under an outer
+`jit`/`vmap`/`grad`, no host planning is possible: a default of `4·P + 2·T` slots (hard) or
+`16·P + 4·T` (soft) is used, and if the scene needs more, rendering fails with an error that
+says so — call `plan_capacity(scene, settings)` outside the transformation and pass
+`capacity=` explicitly. An image is never silently incomplete.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from . import transforms as tf
+from ._numerics import as_float
+from .blend import hard_blend, soft_blend
+from .camera import Camera
+from .mesh import Mesh
+from .raster import expand_fragments, pixel_bounds, setup_triangles
+from .shading import Material, check_lights
+from .surface import SHADING_MODES, fragment_depth, prepare_surface
+from .visibility import soft_candidates, zbuffer
+
+MODES = ("hard", "soft")
+
+
+class Scene(eqx.Module):
+    """A mesh placed in the world by `model` (4x4, T·R·S), seen by `camera`, lit by `lights`."""
+
+    mesh: Mesh
+    camera: Camera
+    lights: tuple
+    material: Material
+    model: Float[Array, "4 4"]
+
+    def __init__(self, mesh: Mesh, camera: Camera, lights, material: Material, model=None):
+        if not isinstance(mesh, Mesh):
+            raise TypeError(f"Scene(mesh=...) must be a diffrast.Mesh; got {type(mesh).__name__}")
+        if not isinstance(camera, Camera):
+            raise TypeError(f"Scene(camera=...) must be a diffrast.Camera; got "
+                            f"{type(camera).__name__}")
+        if not isinstance(material, Material):
+            raise TypeError(f"Scene(material=...) must be a diffrast.Material; got "
+                            f"{type(material).__name__}")
+        self.mesh = mesh
+        self.camera = camera
+        self.lights = check_lights(lights)
+        self.material = material
+        if model is None:
+            model = jnp.eye(4, dtype=mesh.vertices.dtype)
+        model = as_float(model)
+        if model.shape != (4, 4):
+            raise ValueError(f"Scene(model=...) must be a 4x4 matrix; got shape {model.shape}")
+        self.model = model
+
+
+class RenderSettings(eqx.Module):
+    """How to render. Strings, booleans and ints are static; floats are array leaves.
+
+    **Fields:**
+    `mode` `"hard"` (z-buffer) or `"soft"` (SoftRas); `shading` `"flat"`, `"gouraud"` or
+    `"phong"`; `sigma` coverage sharpness (squared NDC units); `gamma` depth-softmax
+    temperature (normalised depth units); `eps` coverage cut-off (pairs with `D < eps` outside
+    the triangle are skipped: radius `sqrt(σ·ln(1/eps − 1))`); `background` RGB;
+    `background_depth` the background's normalised depth in the softmax (SoftRas' ε);
+    `cull_backfaces` drop faces with clockwise window winding (the lecture's `vp·n > 0`);
+    `capacity` fragment slots (None: planned, see the module docstring); `chunk` slots per scan
+    step (memory/speed trade-off); `on_overflow` `"error"` (raise) or `"flag"` (only report
+    `RenderOutput.overflow`, for drivers that re-plan).
+    """
+
+    mode: str = eqx.field(static=True)
+    shading: str = eqx.field(static=True)
+    sigma: Float[Array, ""]
+    gamma: Float[Array, ""]
+    eps: Float[Array, ""]
+    background: Float[Array, "3"]
+    background_depth: Float[Array, ""]
+    cull_backfaces: bool = eqx.field(static=True)
+    capacity: int | None = eqx.field(static=True)
+    chunk: int = eqx.field(static=True)
+    on_overflow: str = eqx.field(static=True)
+
+    def __init__(self, mode: str = "hard", shading: str = "phong", sigma=1e-4, gamma=1e-4,
+                 eps=1e-4, background=(0.0, 0.0, 0.0), background_depth=1e-3,
+                 cull_backfaces: bool = True, capacity: int | None = None,
+                 chunk: int = 1 << 16, on_overflow: str = "error"):
+        if mode not in MODES:
+            raise ValueError(f"RenderSettings(mode=...) must be one of {MODES}; got {mode!r}")
+        if shading not in SHADING_MODES:
+            raise ValueError(f"RenderSettings(shading=...) must be one of {SHADING_MODES}; "
+                             f"got {shading!r}")
+        if on_overflow not in ("error", "flag"):
+            raise ValueError(f"RenderSettings(on_overflow=...) must be 'error' or 'flag'; got "
+                             f"{on_overflow!r}")
+        for name, v in (("capacity", capacity), ("chunk", chunk)):
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
+                raise ValueError(f"RenderSettings({name}=...) must be a positive int; got {v!r}")
+        for name, v in (("sigma", sigma), ("gamma", gamma)):
+            try:
+                if not float(v) > 0:
+                    raise ValueError(f"RenderSettings({name}=...) must be > 0; got {float(v)}")
+            except TypeError:
+                pass
+        try:
+            if not 0 < float(eps) < 0.5:
+                raise ValueError(f"RenderSettings(eps=...) must be in (0, 0.5); got {float(eps)}")
+        except TypeError:
+            pass
+        self.mode = mode
+        self.shading = shading
+        self.sigma = as_float(sigma)
+        self.gamma = as_float(gamma)
+        self.eps = as_float(eps)
+        self.background = as_float(background)
+        if self.background.shape != (3,):
+            raise ValueError(f"RenderSettings(background=...) must have shape (3,); got "
+                             f"{self.background.shape}")
+        self.background_depth = as_float(background_depth)
+        self.cull_backfaces = bool(cull_backfaces)
+        self.capacity = capacity
+        self.chunk = chunk
+        self.on_overflow = on_overflow
+
+
+class RenderOutput(eqx.Module):
+    """Images, top row first. `rgb` is composited over the background.
+
+    **Fields:** `rgb` Float[H W 3]; `alpha` Float[H W] (hard: 1 where covered; soft:
+    `1 − Π(1 − D)`, the silhouette); `depth` Float[H W] eye-space depth, 0 on the background;
+    `normal` Float[H W 3] world-space shading normal, 0 on the background; `face` Int[H W] the
+    visible face (hard mode; −1 on the background and everywhere in soft mode);
+    `fragments_needed` slots the scene asked for; `overflow` whether that exceeded capacity.
+    """
+
+    rgb: Float[Array, "H W 3"]
+    alpha: Float[Array, "H W"]
+    depth: Float[Array, "H W"]
+    normal: Float[Array, "H W 3"]
+    face: Int[Array, "H W"]
+    fragments_needed: Float[Array, ""]
+    overflow: Bool[Array, ""]
+
+
+def _radius_px(settings: RenderSettings, width: int, height: int):
+    """Soft cut-off radius in pixels: `sqrt(σ·ln(1/eps − 1))` NDC units, 0 for hard."""
+    if settings.mode == "hard":
+        return jnp.zeros((), settings.sigma.dtype)
+    r_ndc = jnp.sqrt(settings.sigma * jnp.log(1 / settings.eps - 1))
+    return r_ndc * (min(width, height) / 2)
+
+
+def _triangles(scene: Scene, cull: bool):
+    cam = scene.camera
+    world = tf.transform_points(scene.model, scene.mesh.vertices)
+    clip = tf.transform_points_homogeneous(cam.projection @ cam.view, world)
+    return setup_triangles(clip, scene.mesh.faces, cam.width, cam.height, cull)
+
+
+@eqx.filter_jit
+def _fragments_needed(scene: Scene, settings: RenderSettings) -> Float[Array, ""]:
+    cam = scene.camera
+    tris = _triangles(scene, settings.cull_backfaces)
+    bounds = pixel_bounds(tris, cam.width, cam.height, _radius_px(settings, cam.width, cam.height))
+    return jnp.sum(bounds.count.astype(jnp.float32))
+
+
+def _is_traced(tree) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
+
+
+def _round_capacity(n: float) -> int:
+    return max(1024, 1 << max(0, math.ceil(math.log2(max(n, 1.0)))))
+
+
+def plan_capacity(scene: Scene, settings: RenderSettings, margin: float = 1.25) -> int:
+    """Fragment slots for this scene: `needed · margin`, rounded up to a power of two.
+
+    Needs concrete (untraced) inputs; call it outside `jit`/`vmap`/`grad` and pass the result
+    as `RenderSettings(capacity=...)` (for a batch, plan each item and take the max).
+    """
+    if _is_traced((scene, settings)):
+        raise ValueError("plan_capacity needs concrete inputs: call it outside jit/vmap/grad")
+    needed = float(_fragments_needed(scene, settings))
+    return _round_capacity(needed * margin)
+
+
+def _default_capacity(scene: Scene, settings: RenderSettings) -> int:
+    num_pixels = scene.camera.width * scene.camera.height
+    num_tris = 2 * scene.mesh.faces.shape[0]
+    if settings.mode == "hard":
+        return _round_capacity(4 * num_pixels + 2 * num_tris)
+    return _round_capacity(16 * num_pixels + 4 * num_tris)
+
+
+def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput:
+    """Render `scene` (see the module docstring for the stages and the capacity rule)."""
+    if settings is None:
+        settings = RenderSettings()
+    if not isinstance(scene, Scene):
+        raise TypeError(f"render(scene=...) must be a diffrast.Scene; got {type(scene).__name__}")
+    if not isinstance(settings, RenderSettings):
+        raise TypeError(f"render(settings=...) must be a diffrast.RenderSettings; got "
+                        f"{type(settings).__name__}")
+    capacity = settings.capacity
+    if capacity is None:
+        if _is_traced((scene, settings)):
+            capacity = _default_capacity(scene, settings)
+        else:
+            capacity = plan_capacity(scene, settings)
+    chunk = min(settings.chunk, capacity)
+    capacity = chunk * math.ceil(capacity / chunk)
+    return _render(scene, settings, capacity, chunk)
+
+
+@eqx.filter_jit
+def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -> RenderOutput:
+    cam = scene.camera
+    width, height = cam.width, cam.height
+    cull = settings.cull_backfaces
+    tris = _triangles(scene, cull)
+    radius = _radius_px(settings, width, height)
+    slots = expand_fragments(pixel_bounds(tris, width, height, radius), width, height, capacity)
+    surface = prepare_surface(scene.mesh, scene.model, cam, scene.material, scene.lights,
+                              settings.shading, two_sided=not cull)
+    background = settings.background.astype(tris.xy.dtype)
+    if settings.mode == "hard":
+        winner = zbuffer(tris, slots, width, height, chunk)
+        rgb, alpha, depth, normal, face = hard_blend(tris, winner, surface, scene.material,
+                                                     scene.lights, width, height, background)
+    else:
+        def depth_of(frags):
+            return (cam.far - fragment_depth(surface, frags)) / (cam.far - cam.near)
+
+        cand, inside, zmax = soft_candidates(tris, slots, width, height, chunk, radius,
+                                             depth_of, settings.background_depth)
+        rgb, alpha, depth, normal = soft_blend(
+            tris, slots, cand, inside, zmax, surface, scene.material, scene.lights,
+            width=width, height=height, chunk=chunk, sigma=settings.sigma, gamma=settings.gamma,
+            eps=settings.eps,
+            near=cam.near, far=cam.far, background=background,
+            background_depth=settings.background_depth)
+        face = jnp.full((width * height,), -1, jnp.int32)
+    if settings.on_overflow == "error":
+        rgb = eqx.error_if(
+            rgb, slots.overflow,
+            "diffrast.render: the scene needs more fragment slots than RenderSettings.capacity; "
+            "call diffrast.plan_capacity(scene, settings) outside jit/vmap and pass capacity=")
+    return RenderOutput(
+        rgb=rgb.reshape(height, width, 3), alpha=alpha.reshape(height, width),
+        depth=depth.reshape(height, width), normal=normal.reshape(height, width, 3),
+        face=face.reshape(height, width), fragments_needed=slots.needed,
+        overflow=slots.overflow)

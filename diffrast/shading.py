@@ -1,0 +1,202 @@
+"""How light leaves a surface point: materials, lights and the lecture's illumination model.
+
+With `C_obj` the material (or vertex / texture) colour and unit vectors N (normal),
+L (towards the light) and E (towards the eye), every light's RGB intensity `I = color·intensity`:
+
+    C = clamp( C_obj ⊙ (ka·Σ_amb I_a + Σ_l kd·I_l·max(N·L_l, 0)·att_l)
+               + Σ_l ks·I_l·spec_l·att_l , 0, 1)
+
+    spec_l = max(H_l·N, 0)^ns  with H = (L + E)/|L + E|   ("blinn", the half vector)
+           = max(E·R_l, 0)^ns  with R = 2N(N·L) − L       ("phong", the reflection vector)
+    spec_l = 0 where N·L_l ≤ 0.
+
+Point lights: `L = (P_light − P)/|P_light − P|`, `att = 1/(c + l·d + q·d²)` (default
+`(1, 0, 0)`: no attenuation). Directional lights: `direction` is the unit vector from the
+surface towards the light, `att = 1`. Ambient lights add `ka·I_a`. Any number of each; the
+specular term is not modulated by the object colour (the lecture's "colour of the light source").
+All values are linear RGB; every vector is normalised NaN-safely (a light exactly on the
+surface contributes nothing instead of NaN).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._numerics import as_float, safe_norm, safe_normalize, safe_pow
+
+SPECULAR_MODELS = ("blinn", "phong")
+
+
+def _vec3(x, name: str) -> Array:
+    x = as_float(x)
+    if x.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,); got {x.shape}")
+    return x
+
+
+def _scalar(x, name: str) -> Array:
+    x = as_float(x)
+    if x.shape != ():
+        raise ValueError(f"{name} must be a scalar; got shape {x.shape}")
+    return x
+
+
+class Material(eqx.Module):
+    """Phong material. Coefficients are array leaves (differentiable, never static).
+
+    **Fields:** `color` Float[3] (C_obj when the mesh has no vertex colours or texture),
+    `ka`, `kd`, `ks` ambient/diffuse/specular coefficients, `shininess` the exponent ns > 0,
+    `specular` (static) `"blinn"` (half vector H) or `"phong"` (reflection vector R).
+    """
+
+    color: Float[Array, "3"]
+    ka: Float[Array, ""]
+    kd: Float[Array, ""]
+    ks: Float[Array, ""]
+    shininess: Float[Array, ""]
+    specular: str = eqx.field(static=True)
+
+    def __init__(self, color=(0.7, 0.7, 0.7), ka=0.1, kd=0.7, ks=0.4, shininess=32.0,
+                 specular: str = "blinn"):
+        if specular not in SPECULAR_MODELS:
+            raise ValueError(f"Material(specular=...) must be one of {SPECULAR_MODELS}; "
+                             f"got {specular!r}")
+        self.color = _vec3(color, "Material(color=...)")
+        self.ka = _scalar(ka, "Material(ka=...)")
+        self.kd = _scalar(kd, "Material(kd=...)")
+        self.ks = _scalar(ks, "Material(ks=...)")
+        self.shininess = _scalar(shininess, "Material(shininess=...)")
+        self.specular = specular
+
+
+class AmbientLight(eqx.Module):
+    """Uniform ambient light `I_A = color · intensity`."""
+
+    color: Float[Array, "3"]
+    intensity: Float[Array, ""]
+
+    def __init__(self, color=(1.0, 1.0, 1.0), intensity=1.0):
+        self.color = _vec3(color, "AmbientLight(color=...)")
+        self.intensity = _scalar(intensity, "AmbientLight(intensity=...)")
+
+
+class PointLight(eqx.Module):
+    """Point light at world `position`; `attenuation = (c, l, q)` gives `1/(c + l·d + q·d²)`."""
+
+    position: Float[Array, "3"]
+    color: Float[Array, "3"]
+    intensity: Float[Array, ""]
+    attenuation: Float[Array, "3"]
+
+    def __init__(self, position, color=(1.0, 1.0, 1.0), intensity=1.0,
+                 attenuation=(1.0, 0.0, 0.0)):
+        self.position = _vec3(position, "PointLight(position=...)")
+        self.color = _vec3(color, "PointLight(color=...)")
+        self.intensity = _scalar(intensity, "PointLight(intensity=...)")
+        self.attenuation = _vec3(attenuation, "PointLight(attenuation=...)")
+
+
+class DirectionalLight(eqx.Module):
+    """Light at infinity; `direction` points from the surface towards the light (normalised)."""
+
+    direction: Float[Array, "3"]
+    color: Float[Array, "3"]
+    intensity: Float[Array, ""]
+
+    def __init__(self, direction, color=(1.0, 1.0, 1.0), intensity=1.0):
+        self.direction = _vec3(direction, "DirectionalLight(direction=...)")
+        self.color = _vec3(color, "DirectionalLight(color=...)")
+        self.intensity = _scalar(intensity, "DirectionalLight(intensity=...)")
+
+
+Light = AmbientLight | PointLight | DirectionalLight
+
+
+def check_lights(lights) -> tuple:
+    """Validate a sequence of lights and return it as a tuple."""
+    lights = tuple(lights)
+    for i, light in enumerate(lights):
+        if not isinstance(light, (AmbientLight, PointLight, DirectionalLight)):
+            raise TypeError(f"lights[{i}] must be an AmbientLight, PointLight or "
+                            f"DirectionalLight; got {type(light).__name__}")
+    return lights
+
+
+def _dot(a: Array, b: Array) -> Array:
+    return jnp.sum(a * b, axis=-1)
+
+
+def illuminate(
+    points: Float[Array, "N 3"],
+    normals: Float[Array, "N 3"],
+    eye: Float[Array, "3"],
+    c_obj: Float[Array, "N 3"],
+    material: Material,
+    lights,
+) -> Float[Array, "N 3"]:
+    """The lecture's illumination model at world-space `points` (see the module docstring).
+
+    `normals` need not be unit length (they are normalised here); `eye` is the world-space
+    centre of projection. Returns clamped linear RGB, shape `[N, 3]`.
+    """
+    n = safe_normalize(normals)
+    e = safe_normalize(eye - points)
+    dtype = points.dtype
+    ambient = jnp.zeros((3,), dtype)
+    diffuse = jnp.zeros(points.shape, dtype)
+    specular = jnp.zeros(points.shape, dtype)
+    for light in check_lights(lights):
+        rgb = light.color * light.intensity
+        if isinstance(light, AmbientLight):
+            ambient = ambient + rgb
+            continue
+        if isinstance(light, PointLight):
+            to_light = light.position - points
+            l_vec = safe_normalize(to_light)
+            d = safe_norm(to_light)
+            c, lin, q = light.attenuation[0], light.attenuation[1], light.attenuation[2]
+            att = 1 / (c + lin * d + q * d * d)
+        else:
+            l_vec = jnp.broadcast_to(safe_normalize(light.direction), points.shape)
+            att = jnp.ones(points.shape[:-1], dtype)
+        n_dot_l = _dot(n, l_vec)
+        lit = n_dot_l > 0
+        if material.specular == "blinn":
+            h = safe_normalize(l_vec + e)
+            cos_spec = _dot(h, n)
+        else:
+            r = 2 * n * n_dot_l[..., None] - l_vec
+            cos_spec = _dot(e, r)
+        spec = jnp.where(lit, safe_pow(cos_spec, material.shininess), 0)
+        diffuse = diffuse + (material.kd * jnp.maximum(n_dot_l, 0) * att)[..., None] * rgb
+        specular = specular + (material.ks * spec * att)[..., None] * rgb
+    color = c_obj * (material.ka * ambient + diffuse) + specular
+    return jnp.clip(color, 0, 1)
+
+
+def sample_texture(texture: Float[Array, "Ht Wt 3"], uv: Float[Array, "N 2"]) -> Float[Array, "N 3"]:
+    """Bilinear texture lookup with OpenGL conventions and GL_REPEAT wrapping.
+
+    `uv = (0, 0)` is the bottom-left corner of the texture, `(1, 1)` the top-right; the
+    texture array is stored top row first (like every image in diffrast), and texel centres
+    sit at `(i + 0.5)/Wt`.
+    """
+    ht, wt = texture.shape[0], texture.shape[1]
+    x = uv[:, 0] * wt - 0.5
+    y = (1 - uv[:, 1]) * ht - 0.5
+    x0 = jnp.floor(jax.lax.stop_gradient(x))
+    y0 = jnp.floor(jax.lax.stop_gradient(y))
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    xi = x0.astype(jnp.int32)
+    yi = y0.astype(jnp.int32)
+
+    def texel(yy, xx):
+        return texture[jnp.mod(yy, ht), jnp.mod(xx, wt)]
+
+    top = texel(yi, xi) * (1 - fx) + texel(yi, xi + 1) * fx
+    bottom = texel(yi + 1, xi) * (1 - fx) + texel(yi + 1, xi + 1) * fx
+    return top * (1 - fy) + bottom * fy

@@ -1,0 +1,216 @@
+"""The render entry point: gradients (finite differences, float64), limits, batching, memory.
+
+Gradient checks use the soft renderer: hard renders are piecewise constant in the geometry at
+silhouettes and must not be finite-differenced there.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import diffrast as dr
+from diffrast import transforms as tf
+
+W = H = 14
+SOFT = dict(mode="soft", sigma=2e-3, gamma=5e-2)
+
+
+def _lights(light_pos, light_dir, intensity):
+    return (dr.AmbientLight(intensity=0.25),
+            dr.PointLight(position=light_pos, intensity=intensity,
+                          attenuation=jnp.array([1.0, 0.05, 0.01])),
+            dr.DirectionalLight(direction=light_dir, intensity=0.3))
+
+
+def _scene(vertices=None, eye=None, target=None, fov=None, rotvec=None, translation=None,
+           light_pos=None, light_dir=None, intensity=None, material=None, mesh=None):
+    base = dr.icosphere(1, radius=0.8) if mesh is None else mesh
+    if vertices is None:
+        vertices = base.vertices.astype(jnp.float64)
+    mesh = dr.Mesh(vertices=vertices, faces=base.faces,
+                   colors=None if base.colors is None else base.colors.astype(jnp.float64))
+    eye = jnp.array([0.3, 0.4, 3.0]) if eye is None else eye
+    target = jnp.array([0.05, -0.02, 0.0]) if target is None else target
+    fov = jnp.array(42.0) if fov is None else fov
+    cam = dr.Camera.look_at(eye, target, jnp.array([0.0, 1.0, 0.0]), fov_y=fov, width=W,
+                            height=H)
+    rotvec = jnp.array([0.1, 0.5, -0.2]) if rotvec is None else rotvec
+    translation = jnp.array([0.05, -0.03, 0.1]) if translation is None else translation
+    model = tf.translate(translation) @ tf.rotation_from_rotvec(rotvec)
+    lights = _lights(jnp.array([1.5, 1.8, 2.2]) if light_pos is None else light_pos,
+                     jnp.array([-0.3, 0.5, 0.8]) if light_dir is None else light_dir,
+                     jnp.array(0.9) if intensity is None else intensity)
+    if material is None:
+        material = dr.Material(color=jnp.array([0.7, 0.5, 0.3]), ka=jnp.array(0.3),
+                               kd=jnp.array(0.6), ks=jnp.array(0.3), shininess=jnp.array(10.0))
+    return dr.Scene(mesh, cam, lights, material, model)
+
+
+def _image(scene, shading="phong", **kw):
+    out = dr.render(scene, dr.RenderSettings(shading=shading, **{**SOFT, **kw}))
+    return jnp.concatenate([out.rgb.reshape(-1), out.alpha.reshape(-1)])
+
+
+TOL = dict(order=1, modes=("fwd", "rev"), atol=2e-5, rtol=2e-5, eps=1e-6)
+
+
+def test_gradients_vertices_and_pose():
+    v0 = dr.icosphere(1, radius=0.8).vertices.astype(jnp.float64)
+
+    def f(vertices, rotvec, translation):
+        return _image(_scene(vertices=vertices, rotvec=rotvec, translation=translation))
+
+    check_grads(f, (v0, jnp.array([0.1, 0.5, -0.2]), jnp.array([0.05, -0.03, 0.1])), **TOL)
+
+
+def test_gradients_camera():
+    def f(eye, target, fov):
+        return _image(_scene(eye=eye, target=target, fov=fov))
+
+    check_grads(f, (jnp.array([0.3, 0.4, 3.0]), jnp.array([0.05, -0.02, 0.0]), jnp.array(42.0)),
+                **TOL)
+
+
+@pytest.mark.parametrize("shading,specular", [("phong", "blinn"), ("gouraud", "phong"),
+                                              ("flat", "blinn")])
+def test_gradients_lights_and_materials(shading, specular):
+    def f(light_pos, light_dir, intensity, color, ka, kd, ks, shininess):
+        mat = dr.Material(color=color, ka=ka, kd=kd, ks=ks, shininess=shininess,
+                          specular=specular)
+        scene = _scene(light_pos=light_pos, light_dir=light_dir, intensity=intensity,
+                       material=mat)
+        return _image(scene, shading=shading)
+
+    args = (jnp.array([1.5, 1.8, 2.2]), jnp.array([-0.3, 0.5, 0.8]), jnp.array(0.9),
+            jnp.array([0.7, 0.5, 0.3]), jnp.array(0.3), jnp.array(0.6), jnp.array(0.3),
+            jnp.array(10.0))
+    check_grads(f, args, **TOL)
+
+
+def test_gradient_scene_graph_node_angle():
+    """Render a scene graph (a wheel rotated about its own centre inside a translated frame)."""
+    wheel = dr.torus(major_radius=0.6, minor_radius=0.2, major_segments=10, minor_segments=6)
+    wheel = dr.Mesh(vertices=wheel.vertices.astype(jnp.float64), faces=wheel.faces)
+
+    def f(angle, position):
+        child = dr.Node(name="wheel", transform=dr.NodeTransform(
+            rotation=jnp.array([0.0, 0.0, 1.0]) * angle, pivot=jnp.array([0.2, 0.0, 0.0])),
+            mesh=wheel, children=())
+        root = dr.Node(name="bike", transform=dr.NodeTransform(translation=position),
+                       mesh=None, children=(child,))
+        mesh = dr.flatten(root)
+        scene = _scene(mesh=dr.Mesh(vertices=mesh.vertices, faces=mesh.faces),
+                       rotvec=jnp.array([0.6, 0.0, 0.0]), translation=jnp.zeros(3))
+        return _image(scene)
+
+    check_grads(f, (jnp.array(0.3), jnp.array([0.1, 0.0, 0.0])), **TOL)
+
+
+def test_jacfwd_equals_jacrev():
+    def f(params):
+        scene = _scene(rotvec=params[:3], translation=params[3:])
+        out = dr.render(scene, dr.RenderSettings(**SOFT, capacity=8192))
+        return out.rgb.reshape(-1)
+
+    x = jnp.array([0.1, 0.5, -0.2, 0.05, -0.03, 0.1])
+    jf = jax.jacfwd(f)(x)
+    jr = jax.jacrev(f)(x)
+    assert jf.shape == (W * H * 3, 6)
+    assert float(jnp.abs(jf).max()) > 1e-3
+    np.testing.assert_allclose(jf, jr, atol=1e-10, rtol=1e-8)
+
+
+def test_soft_tends_to_hard():
+    scene = _scene(mesh=dr.icosphere(3, radius=0.8))
+    scene = dr.Scene(scene.mesh, dr.Camera.look_at(jnp.array([0.3, 0.4, 3.0]), jnp.zeros(3),
+                                                   width=64, height=64),
+                     scene.lights, scene.material, scene.model)
+    hard = dr.render(scene, dr.RenderSettings(mode="hard")).rgb
+    soft = dr.render(scene, dr.RenderSettings(mode="soft", sigma=1e-7, gamma=1e-7)).rgb
+    mse = float(jnp.mean((hard - soft) ** 2))
+    psnr = 10 * np.log10(1.0 / mse) if mse > 0 else np.inf
+    assert psnr >= 40, f"PSNR {psnr:.1f} dB"
+
+
+def test_near_plane_crossing_values_and_gradients_are_finite():
+    quad = jnp.array([[-2.0, -0.5, 2.0], [2.0, -0.5, 2.0], [2.0, -0.5, -6.0], [-2.0, -0.5, -6.0]])
+    faces = jnp.array([[0, 1, 2], [0, 2, 3]])
+
+    def f(vertices, mode):
+        mesh = dr.Mesh(vertices=vertices, faces=faces)
+        cam = dr.Camera.look_at(jnp.array([0.0, 0.0, 1.0]), jnp.array([0.0, -0.2, -1.0]),
+                                near=0.5, far=20.0, width=12, height=10)
+        scene = dr.Scene(mesh, cam, (dr.PointLight(position=(0.0, 1.0, 0.0)),), dr.Material())
+        settings = dr.RenderSettings(mode=mode, cull_backfaces=False, sigma=1e-3, gamma=1e-2)
+        return jnp.sum(dr.render(scene, settings).rgb)
+
+    # The near plane is at eye-space depth 0.5: put a vertex exactly on it, and across it.
+    for z in [2.0, 0.5, 0.5 - 1e-9]:
+        v = quad.at[0, 2].set(z).at[1, 2].set(z)
+        for mode in ("hard", "soft"):
+            val, grad = jax.value_and_grad(f)(v, mode)
+            assert np.isfinite(val) and np.all(np.isfinite(grad)), (z, mode)
+
+
+def test_vmap_over_cameras_lights_and_materials():
+    eyes = jnp.array([[0.3, 0.4, 3.0], [-0.5, 0.2, 2.8], [0.0, 1.0, 2.5]])
+    kds = jnp.array([0.2, 0.5, 0.8])
+    lps = jnp.array([[1.5, 1.8, 2.2], [-1.0, 2.0, 1.0], [0.0, 0.0, 3.0]])
+    settings = dr.RenderSettings(**SOFT, capacity=16384)
+
+    def one(eye, kd, lp):
+        mat = dr.Material(color=jnp.array([0.7, 0.5, 0.3]), ka=0.3, kd=kd, ks=0.3,
+                          shininess=10.0)
+        return dr.render(_scene(eye=eye, light_pos=lp, material=mat), settings).rgb
+
+    batched = jax.vmap(one)(eyes, kds, lps)
+    for i in range(3):
+        np.testing.assert_allclose(batched[i], one(eyes[i], kds[i], lps[i]), atol=1e-12)
+
+
+def test_changing_sigma_gamma_lights_material_does_not_retrace():
+    traces = []
+
+    @jax.jit
+    def f(scene, settings):
+        traces.append(1)
+        return dr.render(scene, settings).rgb
+
+    base = _scene()
+    s1 = dr.RenderSettings(**SOFT, capacity=8192)
+    f(base, s1)
+    s2 = dr.RenderSettings(mode="soft", sigma=5e-3, gamma=1e-2, capacity=8192)
+    other = _scene(light_pos=jnp.array([0.0, 2.0, 1.0]), intensity=jnp.array(0.4),
+                   material=dr.Material(ka=0.5, kd=0.2, ks=0.1, shininess=3.0))
+    f(other, s2)
+    assert len(traces) == 1
+
+
+def test_scales_80k_faces_soft_with_gradients_under_1gb():
+    """Compile-time memory analysis of a 81,920-face soft render + vertex gradient at 256²."""
+    mesh = dr.icosphere(6)
+    mesh = dr.Mesh(vertices=mesh.vertices.astype(jnp.float32), faces=mesh.faces)
+    cam = dr.Camera.look_at(jnp.array([0.0, 0.0, 3.0], jnp.float32), jnp.zeros(3, jnp.float32),
+                            fov_y=45.0, width=256, height=256)
+    scene = dr.Scene(mesh, cam, (dr.PointLight(position=jnp.array([2.0, 2.0, 2.0], jnp.float32)),),
+                     dr.Material(color=jnp.array([0.7, 0.5, 0.3], jnp.float32)))
+    settings = dr.RenderSettings(mode="soft", sigma=jnp.float32(1e-5), gamma=jnp.float32(1e-4),
+                                 eps=jnp.float32(1e-4), background=jnp.zeros(3, jnp.float32),
+                                 background_depth=jnp.float32(1e-3))
+    cap = dr.plan_capacity(scene, settings)
+    settings = dr.RenderSettings(mode="soft", sigma=jnp.float32(1e-5), gamma=jnp.float32(1e-4),
+                                 eps=jnp.float32(1e-4), background=jnp.zeros(3, jnp.float32),
+                                 background_depth=jnp.float32(1e-3), capacity=cap)
+
+    def loss(vertices):
+        s = dr.Scene(dr.Mesh(vertices=vertices, faces=mesh.faces), cam, scene.lights,
+                     scene.material)
+        return jnp.sum(dr.render(s, settings).rgb)
+
+    compiled = jax.jit(jax.grad(loss)).lower(mesh.vertices).compile()
+    mem = compiled.memory_analysis()
+    peak = (mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes)
+    assert cap > 1_000_000  # a real, dense workload (about a million fragment slots or more)
+    assert peak < 1 << 30, f"peak {peak / 2**20:.0f} MiB for {cap} slots"

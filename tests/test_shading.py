@@ -1,0 +1,187 @@
+"""The lecture's illumination model against a plain numpy transcription, and its gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import diffrast as dr
+
+
+def _unit(v):
+    return v / np.linalg.norm(v)
+
+
+def numpy_illuminate(P, N, eye, c_obj, mat, lights):
+    """One point at a time, the formula exactly as written in the issue / lecture."""
+    out = []
+    for p, n, c in zip(P, N, c_obj):
+        n = _unit(n)
+        e = _unit(eye - p)
+        amb = np.zeros(3)
+        diff = np.zeros(3)
+        spec = np.zeros(3)
+        for light in lights:
+            rgb = np.asarray(light["color"]) * light["intensity"]
+            if light["type"] == "ambient":
+                amb += rgb
+                continue
+            if light["type"] == "point":
+                v = np.asarray(light["position"]) - p
+                dist = np.linalg.norm(v)
+                l_vec = v / dist
+                cc, ll, qq = light.get("attenuation", (1, 0, 0))
+                att = 1 / (cc + ll * dist + qq * dist**2)
+            else:
+                l_vec = _unit(np.asarray(light["direction"]))
+                att = 1.0
+            ndl = n @ l_vec
+            if mat["specular"] == "blinn":
+                cs = n @ _unit(l_vec + e)
+            else:
+                cs = e @ (2 * n * ndl - l_vec)
+            s = max(cs, 0) ** mat["shininess"] if ndl > 0 else 0.0
+            diff += mat["kd"] * rgb * max(ndl, 0) * att
+            spec += mat["ks"] * rgb * s * att
+        out.append(np.clip(c * (mat["ka"] * amb + diff) + spec, 0, 1))
+    return np.array(out)
+
+
+LIGHTS = [
+    {"type": "ambient", "color": [1.0, 0.9, 0.8], "intensity": 0.3},
+    {"type": "point", "position": [2.0, 1.5, 2.5], "color": [1.0, 1.0, 1.0], "intensity": 0.8,
+     "attenuation": [1.0, 0.1, 0.02]},
+    {"type": "point", "position": [-2.0, 0.5, 1.0], "color": [0.3, 0.5, 1.0], "intensity": 0.6},
+    {"type": "directional", "direction": [0.0, 1.0, 0.3], "color": [1.0, 0.8, 0.6],
+     "intensity": 0.4},
+]
+
+
+def _dr_lights(lights):
+    out = []
+    for light in lights:
+        if light["type"] == "ambient":
+            out.append(dr.AmbientLight(light["color"], light["intensity"]))
+        elif light["type"] == "point":
+            out.append(dr.PointLight(light["position"], light["color"], light["intensity"],
+                                     light.get("attenuation", (1.0, 0.0, 0.0))))
+        else:
+            out.append(dr.DirectionalLight(light["direction"], light["color"],
+                                           light["intensity"]))
+    return tuple(out)
+
+
+@pytest.mark.parametrize("specular", ["blinn", "phong"])
+def test_matches_numpy_formula(specular):
+    rng = np.random.default_rng(0)
+    P = rng.normal(size=(200, 3)) * 0.5
+    N = rng.normal(size=(200, 3))
+    C = rng.uniform(size=(200, 3))
+    eye = np.array([0.3, 0.2, 4.0])
+    mat = {"color": [0.5, 0.5, 0.5], "ka": 0.2, "kd": 0.6, "ks": 0.5, "shininess": 12.0,
+           "specular": specular}
+    ref = numpy_illuminate(P, N, eye, C, mat, LIGHTS)
+    got = dr.illuminate(jnp.asarray(P), jnp.asarray(N), jnp.asarray(eye), jnp.asarray(C),
+                        dr.Material(**mat), _dr_lights(LIGHTS))
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+
+
+def test_lambert_clamp_and_no_specular_behind():
+    mat = dr.Material(color=(1, 1, 1), ka=0.0, kd=1.0, ks=1.0, shininess=1.0)
+    light = (dr.DirectionalLight(direction=(0.0, 0.0, -1.0)),)  # from behind the surface
+    # Eye in front: without the N·L > 0 rule, E·R or H·N would be positive here.
+    c = dr.illuminate(jnp.zeros((1, 3)), jnp.array([[0.0, 0.0, 1.0]]), jnp.array([0.0, 0.0, 1.0]),
+                      jnp.ones((1, 3)), mat, light)
+    np.testing.assert_array_equal(c, 0.0)
+
+
+def test_half_vector_differs_from_reflection_vector():
+    n = jnp.array([[0.0, 0.0, 1.0]])
+    light = (dr.DirectionalLight(direction=(np.sin(0.6), 0.0, np.cos(0.6))),)
+    eye = jnp.array([-np.sin(0.2), 0.0, np.cos(0.2)]) * 5
+    kw = dict(color=(1, 1, 1), ka=0.0, kd=0.0, ks=1.0, shininess=1.0)
+    blinn = dr.illuminate(jnp.zeros((1, 3)), n, eye, jnp.ones((1, 3)), dr.Material(**kw), light)
+    phong = dr.illuminate(jnp.zeros((1, 3)), n, eye, jnp.ones((1, 3)),
+                          dr.Material(**kw, specular="phong"), light)
+    # H is halfway between L (0.6 rad) and E (−0.2 rad): angle 0.2 to N. R is at −0.6: angle 0.4 to E.
+    np.testing.assert_allclose(blinn[0, 0], np.cos(0.2), atol=1e-12)
+    np.testing.assert_allclose(phong[0, 0], np.cos(0.4), atol=1e-12)
+
+
+def test_clamped_to_one():
+    mat = dr.Material(color=(1, 1, 1), ka=1.0, kd=1.0, ks=1.0, shininess=1.0)
+    light = (dr.AmbientLight(intensity=5.0), dr.DirectionalLight(direction=(0, 0, 1), intensity=5))
+    c = dr.illuminate(jnp.zeros((1, 3)), jnp.array([[0.0, 0.0, 1.0]]), jnp.array([0, 0, 2.0]),
+                      jnp.ones((1, 3)), mat, light)
+    np.testing.assert_array_equal(c, 1.0)
+
+
+def _scene_fn(specular):
+    P = jnp.array([[0.1, -0.2, 0.0], [0.3, 0.1, 0.2]])
+    N = jnp.array([[0.1, 0.2, 1.0], [0.0, 0.5, 1.0]])
+    eye = jnp.array([0.2, 0.3, 3.0])
+    C = jnp.array([[0.6, 0.4, 0.2], [0.3, 0.7, 0.5]])
+
+    def f(light_pos, light_dir, intensity, ka, kd, ks, shininess, color):
+        mat = dr.Material(color=color, ka=ka, kd=kd, ks=ks, shininess=shininess,
+                          specular=specular)
+        lights = (dr.AmbientLight(intensity=0.2),
+                  dr.PointLight(position=light_pos, intensity=intensity,
+                                attenuation=jnp.array([1.0, 0.2, 0.05])),
+                  dr.DirectionalLight(direction=light_dir, intensity=0.5 * intensity))
+        return dr.illuminate(P, N, eye, C * color, mat, lights)
+
+    args = (jnp.array([1.0, 1.2, 2.0]), jnp.array([0.2, 0.6, 1.0]), jnp.array(0.4),
+            jnp.array(0.15), jnp.array(0.5), jnp.array(0.3), jnp.array(8.0),
+            jnp.array([0.9, 0.8, 0.7]))
+    return f, args
+
+
+@pytest.mark.parametrize("specular", ["blinn", "phong"])
+def test_gradients_lights_and_materials(specular):
+    f, args = _scene_fn(specular)
+    out = f(*args)
+    assert np.all((out > 0) & (out < 1)), "keep the check away from the clamp"
+    check_grads(f, args, order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6)
+
+
+def test_singular_points_are_nan_free():
+    mat = dr.Material(ka=0.1, kd=0.7, ks=0.5, shininess=16.0)
+
+    def f(light_pos, shininess):
+        m = dr.Material(ka=0.1, kd=0.7, ks=0.5, shininess=shininess)
+        lights = (dr.PointLight(position=light_pos),)
+        # Light exactly on the first point; second point has H·N = 0 exactly (grazing light).
+        P = jnp.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+        N = jnp.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+        return jnp.sum(dr.illuminate(P, N, jnp.array([0.0, 0.0, 2.0]), jnp.ones((2, 3)), m,
+                                     lights))
+
+    del mat
+    for lp in [jnp.zeros(3), jnp.array([2.0, 0.0, 0.0])]:
+        val = f(lp, jnp.array(16.0))
+        g = jax.grad(f, argnums=(0, 1))(lp, jnp.array(16.0))
+        assert np.isfinite(val)
+        assert all(np.all(np.isfinite(x)) for x in g)
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="specular"):
+        dr.Material(specular="cook-torrance")
+    with pytest.raises(ValueError, match="position"):
+        dr.PointLight(position=(1.0, 2.0))
+    with pytest.raises(TypeError, match=r"lights\[1\]"):
+        dr.illuminate(jnp.zeros((1, 3)), jnp.ones((1, 3)), jnp.ones(3), jnp.ones((1, 3)),
+                      dr.Material(), (dr.AmbientLight(), "sun"))
+
+
+def test_texture_sampling_bilinear_and_orientation():
+    tex = np.zeros((2, 2, 3))
+    tex[0, 0] = [1, 0, 0]  # top-left texel
+    tex[1, 1] = [0, 0, 1]  # bottom-right
+    uv = jnp.array([[0.25, 0.75], [0.75, 0.25], [0.5, 0.5]])
+    got = dr.sample_texture(jnp.asarray(tex), uv)
+    np.testing.assert_allclose(got[0], [1, 0, 0])  # texel centre of the top-left texel
+    np.testing.assert_allclose(got[1], [0, 0, 1])
+    np.testing.assert_allclose(got[2], [0.25, 0, 0.25])
