@@ -1,0 +1,480 @@
+"""Reading and writing meshes and images. Every writer is atomic.
+
+Meshes go through trimesh (OBJ, PLY, STL, OFF, GLB/GLTF, ...). Images go through Pillow,
+except 16-bit PNGs: Pillow (and imageio, which uses Pillow) silently reduces 16-bit RGB PNGs to
+8 bits, so those are decoded here with zlib and NumPy (`_read_png16`).
+
+Atomic writes: the data goes to a temporary file in the destination folder, which then
+replaces the destination with `os.replace`; a reader never sees a half-written file, and a
+failed write leaves the old file untouched and no temporary file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import pathlib
+import stat
+import struct
+import tempfile
+import zlib
+from collections.abc import Iterator, Sequence
+
+import imageio.v3 as iio
+import jax.numpy as jnp
+import numpy as np
+import trimesh
+import trimesh.exchange.gltf
+import trimesh.exchange.obj
+from jaxtyping import DTypeLike
+from PIL import Image
+
+from diffrast.mesh import Mesh, merge_meshes
+
+__all__ = ["load_image", "load_mesh", "save_gif", "save_image", "save_mesh"]
+
+PathLike = str | os.PathLike
+
+
+# --------------------------------------------------------------------------- atomic writing
+
+
+@contextlib.contextmanager
+def _atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
+    """Yield a temporary path next to ``path`` (same suffix); on success it replaces ``path``.
+
+    The new file gets the mode of the file it replaces, or 0o644 for a new file.
+    """
+    path = pathlib.Path(path)
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f"cannot write '{path}': folder '{path.parent}' does not exist")
+    fd, tmp = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
+    )
+    os.close(fd)
+    tmp = pathlib.Path(tmp)
+    try:
+        yield tmp
+        mode = stat.S_IMODE(path.stat().st_mode) if path.exists() else 0o644
+        os.chmod(tmp, mode)  # mkstemp creates 0600 files
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _atomic_write(path: PathLike, data: bytes | str) -> None:
+    """Write ``data`` (str as UTF-8) to ``path`` atomically."""
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    with _atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def _existing_file(path: PathLike, what: str) -> pathlib.Path:
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what}: no such file: '{path}'")
+    return path
+
+
+# --------------------------------------------------------------------------- meshes: loading
+
+
+def _material_image(material) -> Image.Image | None:
+    """The colour texture of a trimesh material (SimpleMaterial.image, PBR baseColorTexture)."""
+    for attr in ("image", "baseColorTexture"):
+        image = getattr(material, attr, None)
+        if image is not None:
+            return image
+    return None
+
+
+def _image_to_float(image: Image.Image) -> np.ndarray:
+    """PIL image → ``[H, W, 3]`` float32 RGB in [0, 1], top row first."""
+    return np.asarray(image.convert("RGB"), dtype=np.float32) / 255.0
+
+
+def _geometry_arrays(geometry: trimesh.Trimesh, textures: dict) -> dict:
+    """The arrays of one trimesh geometry in its own frame (NumPy, float64).
+
+    Normals only when the file provided them (trimesh keeps loaded normals in its cache and
+    would otherwise compute them on access). ``textures`` caches converted images by identity
+    so geometries that share a material share one texture array.
+    """
+    out = {
+        "vertices": np.asarray(geometry.vertices, dtype=np.float64),
+        "faces": np.asarray(geometry.faces, dtype=np.int64),
+        "normals": None,
+        "colors": None,
+        "uvs": None,
+        "texture": None,
+    }
+    if "vertex_normals" in geometry._cache.cache:
+        out["normals"] = np.asarray(geometry.vertex_normals, dtype=np.float64)
+    visual = geometry.visual
+    if visual.kind in ("vertex", "face"):  # face colours are averaged onto vertices by trimesh
+        out["colors"] = np.asarray(visual.vertex_colors[:, :3], dtype=np.float64) / 255.0
+    elif visual.kind == "texture" and getattr(visual, "uv", None) is not None:
+        out["uvs"] = np.asarray(visual.uv, dtype=np.float64)
+        image = _material_image(visual.material)
+        if image is not None:
+            if id(image) not in textures:
+                textures[id(image)] = _image_to_float(image)
+            out["texture"] = textures[id(image)]
+    return out
+
+
+def _apply_transform(arrays: dict, matrix: np.ndarray) -> dict:
+    """Move the arrays of `_geometry_arrays` by a 4x4 affine scene-graph transform."""
+    if np.allclose(matrix, np.eye(4)):
+        return arrays
+    linear, t = matrix[:3, :3], matrix[:3, 3]
+    out = dict(arrays, vertices=arrays["vertices"] @ linear.T + t)
+    if arrays["normals"] is not None:
+        n = arrays["normals"] @ np.linalg.inv(linear)  # rows n^T A^{-1}, i.e. A^{-T} n
+        out["normals"] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    if np.linalg.det(linear) < 0:
+        out["faces"] = arrays["faces"][:, ::-1]
+    return out
+
+
+def _to_mesh(arrays: dict, dtype: DTypeLike, cast_textures: dict) -> Mesh:
+    """A `Mesh` from `_geometry_arrays` output; ``cast_textures`` maps ``id(numpy texture)`` to
+    its cast array, so geometries sharing a texture keep sharing it (see `merge_meshes`)."""
+
+    def cast(a):
+        return None if a is None else jnp.asarray(a, dtype=dtype)
+
+    texture = None
+    if arrays["uvs"] is not None and arrays["texture"] is not None:
+        key = id(arrays["texture"])
+        if key not in cast_textures:
+            cast_textures[key] = cast(arrays["texture"])
+        texture = cast_textures[key]
+    return Mesh(
+        vertices=cast(arrays["vertices"]),
+        faces=jnp.asarray(arrays["faces"], dtype=jnp.int32),
+        normals=cast(arrays["normals"]),
+        colors=cast(arrays["colors"]),
+        uvs=cast(arrays["uvs"]),
+        texture=texture,
+    )
+
+
+def load_mesh(
+    path: PathLike, *, process: bool = False, dtype: DTypeLike = jnp.float32
+) -> Mesh:
+    """Read a triangle mesh with trimesh (any format it reads: OBJ, PLY, STL, OFF, GLB/GLTF, ...).
+
+    Args:
+        path: the file.
+        process: passed to trimesh; False (default) keeps the file's vertices and their order,
+            True lets trimesh merge duplicate vertices and drop degenerate faces.
+        dtype: floating dtype of the returned arrays (float32 by default).
+
+    Returns:
+        A `Mesh`. Polygons are triangulated (by trimesh). A scene (GLB, multi-object OBJ, ...)
+        is flattened into one mesh with each geometry's scene-graph transform applied; units
+        are untouched. ``colors``: the file's vertex colours as RGB in [0, 1] (the stored
+        values / 255, no colour-space conversion; face colours are averaged onto vertices);
+        ``uvs`` and ``texture`` (RGB in [0, 1], top row first) for textured geometry;
+        ``normals`` only when the file stores vertex normals, else None. Attributes that only
+        some geometries of a scene have are dropped (see `merge_meshes`).
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: trimesh cannot read it, or it contains no triangles.
+    """
+    path = _existing_file(path, "load_mesh")
+    try:
+        loaded = trimesh.load(path, process=process)
+    except Exception as err:  # trimesh raises many types for unreadable files
+        raise ValueError(f"load_mesh: trimesh could not read '{path}': {err}") from err
+
+    if isinstance(loaded, trimesh.Scene):
+        parts = []
+        for node in loaded.graph.nodes_geometry:
+            matrix, name = loaded.graph[node]
+            parts.append((loaded.geometry[name], np.asarray(matrix, dtype=np.float64)))
+    else:
+        parts = [(loaded, np.eye(4))]
+    textures: dict = {}
+    arrays = [
+        _apply_transform(_geometry_arrays(geometry, textures), matrix)
+        for geometry, matrix in parts
+        if isinstance(geometry, trimesh.Trimesh) and len(geometry.faces)
+    ]
+    if not arrays:
+        raise ValueError(f"load_mesh: '{path}' contains no triangles")
+    cast_textures: dict = {}
+    meshes = [_to_mesh(a, dtype, cast_textures) for a in arrays]
+    return meshes[0] if len(meshes) == 1 else merge_meshes(meshes)
+
+
+# --------------------------------------------------------------------------- meshes: saving
+
+_MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
+
+
+def _to_uint8(values) -> np.ndarray:
+    """Float values in [0, 1] → ``round(255·clip(x, 0, 1))`` as uint8."""
+    values = np.asarray(values, dtype=np.float64)
+    if not np.all(np.isfinite(values)):
+        raise ValueError("cannot convert non-finite (NaN/inf) colour values to 8 bits")
+    return np.round(255.0 * np.clip(values, 0.0, 1.0)).astype(np.uint8)
+
+
+def _to_trimesh(mesh: Mesh, name: str) -> trimesh.Trimesh:
+    tm = trimesh.Trimesh(
+        vertices=np.asarray(mesh.vertices, dtype=np.float64),
+        faces=np.asarray(mesh.faces, dtype=np.int64),
+        vertex_normals=None if mesh.normals is None else np.asarray(mesh.normals, np.float64),
+        process=False,
+    )
+    if mesh.uvs is not None and mesh.texture is not None:
+        material = trimesh.visual.material.SimpleMaterial(
+            image=Image.fromarray(_to_uint8(mesh.texture)), name=name
+        )
+        tm.visual = trimesh.visual.TextureVisuals(uv=np.asarray(mesh.uvs), material=material)
+    elif mesh.colors is not None:
+        rgb = _to_uint8(mesh.colors)
+        rgba = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1)
+        tm.visual = trimesh.visual.ColorVisuals(tm, vertex_colors=rgba)
+    return tm
+
+
+def save_mesh(mesh: Mesh, path: PathLike) -> None:
+    """Write ``mesh`` to ``path`` atomically; the format comes from the suffix.
+
+    Formats: OBJ, PLY (binary), STL (binary), OFF, GLB, GLTF (buffers embedded). Vertex
+    colours are written as 8-bit RGBA where the format has them (PLY, OBJ, GLB/GLTF; STL and
+    OFF store geometry only). Normals are written where the format has them. A textured mesh
+    (uvs + texture) is written with its texture instead of its vertex colours (one visual per
+    trimesh mesh); for OBJ the texture goes to ``<stem>.png`` and the material to
+    ``<stem>.mtl`` next to the file (each also written atomically).
+    """
+    path = pathlib.Path(path)
+    file_type = path.suffix.lower().lstrip(".")
+    if file_type not in _MESH_FORMATS:
+        raise ValueError(
+            f"save_mesh: cannot write '{path}': unknown format {path.suffix!r}; use one of "
+            f"{', '.join('.' + f for f in _MESH_FORMATS)}"
+        )
+    tm = _to_trimesh(mesh, name=path.stem)
+    if file_type == "obj":
+        text, extra = trimesh.exchange.obj.export_obj(
+            tm, include_texture=True, return_texture=True, mtl_name=f"{path.stem}.mtl"
+        )
+        for name, data in extra.items():
+            _atomic_write(path.parent / name, data)
+        _atomic_write(path, text)
+    elif file_type == "gltf":
+        files = trimesh.exchange.gltf.export_gltf(trimesh.Scene(tm), embed_buffers=True)
+        _atomic_write(path, files["model.gltf"])
+    else:
+        _atomic_write(path, tm.export(file_type=file_type))
+
+
+# --------------------------------------------------------------------------- images: 16-bit PNG
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}  # colour type → samples per pixel
+# (x0, y0, dx, dy) of the seven Adam7 interlace passes
+_ADAM7 = (
+    (0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4),
+    (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2),
+)  # fmt: skip
+
+
+def _png_bit_depth(path: pathlib.Path) -> int | None:
+    """The bit depth from a PNG's IHDR, or None for a non-PNG file."""
+    with open(path, "rb") as f:
+        head = f.read(26)
+    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    return head[24]
+
+
+def _paeth(a: int, b: int, c: int) -> int:
+    p = a + b - c
+    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+    if pa <= pb and pa <= pc:
+        return a
+    return b if pb <= pc else c
+
+
+def _unfilter(data: memoryview, width: int, height: int, bpp: int) -> np.ndarray:
+    """Undo the PNG row filters of one (sub)image: ``height`` rows of ``1 + width·bpp`` bytes.
+
+    Returns the raw bytes ``[height, width·bpp]`` (uint8).
+    """
+    stride = width * bpp
+    rows = np.frombuffer(data, dtype=np.uint8, count=height * (stride + 1)).reshape(height, -1)
+    out = np.zeros((height, stride), dtype=np.uint8)
+    prev = np.zeros(stride, dtype=np.uint8)
+    for y in range(height):
+        kind, line = rows[y, 0], rows[y, 1:]
+        if kind == 0:
+            cur = line.copy()
+        elif kind == 1:  # Sub: running sum (mod 256) over pixels, per byte lane
+            cur = np.cumsum(line.reshape(width, bpp), axis=0, dtype=np.uint8).reshape(-1)
+        elif kind == 2:  # Up
+            cur = line + prev
+        elif kind in (3, 4):  # Average, Paeth: sequential along the row
+            raw, up, cur_b = line.tolist(), prev.tolist(), [0] * stride
+            for i in range(stride):
+                left = cur_b[i - bpp] if i >= bpp else 0
+                if kind == 3:
+                    pred = (left + up[i]) >> 1
+                else:
+                    pred = _paeth(left, up[i], up[i - bpp] if i >= bpp else 0)
+                cur_b[i] = (raw[i] + pred) & 0xFF
+            cur = np.array(cur_b, dtype=np.uint8)
+        else:
+            raise ValueError(f"corrupt PNG: unknown row filter type {kind}")
+        out[y] = cur
+        prev = cur
+    return out
+
+
+def _read_png16(path: pathlib.Path) -> np.ndarray:
+    """Decode a 16-bit PNG (grey, grey+alpha, RGB, RGBA; plain or Adam7-interlaced).
+
+    Returns ``[H, W, C]`` uint16 with C = 1, 2, 3 or 4; a tRNS colour key on grey/RGB images
+    becomes an alpha channel.
+    """
+    blob = path.read_bytes()
+    pos, idat, header, trns = 8, [], None, None
+    while pos + 8 <= len(blob):
+        (length,) = struct.unpack(">I", blob[pos : pos + 4])
+        kind, body = blob[pos + 4 : pos + 8], blob[pos + 8 : pos + 8 + length]
+        if kind == b"IHDR":
+            header = struct.unpack(">IIBBBBB", body)
+        elif kind == b"IDAT":
+            idat.append(body)
+        elif kind == b"tRNS":
+            trns = body
+        elif kind == b"IEND":
+            break
+        pos += 12 + length
+    if header is None or not idat:
+        raise ValueError(f"load_image: '{path}' is not a valid PNG (no IHDR or IDAT chunk)")
+    width, height, depth, color_type, _, _, interlace = header
+    if depth != 16 or color_type not in _PNG_CHANNELS:
+        raise ValueError(f"load_image: '{path}': unsupported 16-bit PNG colour type {color_type}")
+    channels = _PNG_CHANNELS[color_type]
+    bpp = 2 * channels
+    data = memoryview(zlib.decompress(b"".join(idat)))
+    if interlace:
+        raw = np.zeros((height, width * bpp), dtype=np.uint8)
+        pixels = raw.reshape(height, width, bpp)
+        offset = 0
+        for x0, y0, dx, dy in _ADAM7:
+            w, h = -(-(width - x0) // dx), -(-(height - y0) // dy)
+            if w <= 0 or h <= 0:
+                continue
+            sub = _unfilter(data[offset:], w, h, bpp)
+            pixels[y0::dy, x0::dx] = sub.reshape(h, w, bpp)
+            offset += h * (1 + w * bpp)
+    else:
+        raw = _unfilter(data, width, height, bpp)
+    image = raw.view(">u2").reshape(height, width, channels).astype(np.uint16)
+    if trns is not None and channels in (1, 3) and len(trns) == 2 * channels:
+        key = np.frombuffer(trns, dtype=">u2")
+        alpha = np.where(np.all(image == key, axis=-1), 0, 65535).astype(np.uint16)
+        image = np.concatenate([image, alpha[..., None]], axis=-1)
+    return image
+
+
+# --------------------------------------------------------------------------- images: API
+
+
+def _pillow_image(path: pathlib.Path) -> tuple[np.ndarray, float]:
+    """Read an 8-bit (or 16-bit grey) image with Pillow: ``([H, W, C] array, full scale)``."""
+    with Image.open(path) as im:
+        im.load()
+        if im.mode in ("I;16", "I;16L", "I;16B", "I;16N"):
+            return np.asarray(im, dtype=np.uint16)[..., None], 65535.0
+        has_alpha = im.mode in ("RGBA", "LA", "PA", "La", "RGBa") or "transparency" in im.info
+        rgb = im.convert("RGBA" if has_alpha else "RGB")
+        return np.asarray(rgb), 255.0
+
+
+def load_image(path: PathLike) -> np.ndarray:
+    """Read an image as float32 ``[H, W, 3]`` RGB or ``[H, W, 4]`` RGBA in [0, 1], top row first.
+
+    8-bit images (PNG, JPEG, anything Pillow reads) are divided by 255; 16-bit PNGs keep all
+    16 bits (divided by 65535). Grey images are expanded to RGB; an alpha channel (or a PNG
+    transparency key) is kept as the fourth channel. Values are returned as stored (no
+    colour-space conversion).
+    """
+    path = _existing_file(path, "load_image")
+    if _png_bit_depth(path) == 16:
+        pixels, scale = _read_png16(path), 65535.0
+    else:
+        try:
+            pixels, scale = _pillow_image(path)
+        except OSError as err:  # PIL.UnidentifiedImageError is an OSError
+            raise ValueError(f"load_image: cannot read '{path}' as an image: {err}") from err
+    if pixels.shape[-1] in (1, 2):  # grey (+ alpha) → RGB (+ alpha)
+        grey = pixels[..., :1]
+        pixels = np.concatenate([grey, grey, grey, pixels[..., 1:]], axis=-1)
+    return pixels.astype(np.float32) / np.float32(scale)
+
+
+def _image_to_uint8(image, what: str) -> np.ndarray:
+    """``[H, W]`` / ``[H, W, 1|3|4]`` float in [0, 1] (or uint8) → uint8 ``[H, W(, C)]``."""
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[-1] == 1:
+        image = image[..., 0]
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[-1] not in (3, 4)):
+        raise ValueError(
+            f"{what}: image must have shape (H, W), (H, W, 3) or (H, W, 4); got "
+            f"{image.dtype}{list(image.shape)}"
+        )
+    if image.dtype == np.uint8:
+        return image
+    if not np.issubdtype(image.dtype, np.floating):
+        raise TypeError(f"{what}: image must be float in [0, 1] or uint8; got {image.dtype}")
+    return _to_uint8(image)
+
+
+def save_image(path: PathLike, image) -> None:
+    """Write an ``[H, W, 3]`` RGB or ``[H, W, 4]`` RGBA (or ``[H, W]`` grey) image atomically.
+
+    Float values are stored as 8 bits, ``round(255·clip(C, 0, 1))``; uint8 input is stored as
+    is. Row 0 is the top row. The format comes from the suffix (PNG recommended; JPEG has no
+    alpha channel).
+    """
+    path = pathlib.Path(path)
+    pixels = _image_to_uint8(image, "save_image")
+    file_format = Image.registered_extensions().get(path.suffix.lower())
+    if file_format is None:
+        raise ValueError(f"save_image: unknown image format {path.suffix!r} for '{path}'")
+    buffer = io.BytesIO()
+    try:
+        Image.fromarray(pixels).save(buffer, format=file_format)
+    except OSError as err:
+        raise ValueError(f"save_image: cannot write this image as {file_format}: {err}") from err
+    _atomic_write(path, buffer.getvalue())
+
+
+def save_gif(path: PathLike, frames: Sequence | np.ndarray, fps: float = 20.0) -> None:
+    """Write an animated GIF (looping forever) atomically.
+
+    Args:
+        path: destination ``.gif``.
+        frames: ``[T, H, W, 3]`` float in [0, 1] (``round(255·clip)``) or uint8, or a sequence
+            of ``[H, W, 3]`` frames.
+        fps: frames per second (GIF stores the delay in 1/100 s, so it is rounded).
+    """
+    if fps <= 0:
+        raise ValueError(f"save_gif(fps=...) must be positive; got {fps}")
+    pixels = np.stack([_image_to_uint8(f, "save_gif") for f in frames])
+    if pixels.ndim == 3:
+        pixels = np.repeat(pixels[..., None], 3, axis=-1)
+    if pixels.shape[-1] == 4:
+        pixels = pixels[..., :3]
+    data = iio.imwrite("<bytes>", pixels, extension=".gif", duration=1000.0 / fps, loop=0)
+    _atomic_write(path, data)

@@ -1,0 +1,644 @@
+"""Independent reference renderers for diffrast's hard image formation.
+
+Two references that share nothing with diffrast's code:
+
+* `render_gl`: real OpenGL 3.3 core (Mesa llvmpipe through a headless EGL context, via
+  moderngl). The rasterizer, clipper, depth test and perspective-correct interpolation are
+  Mesa's; only the illumination model is ours (GLSL, float32).
+* `raycast_reference`: a brute-force numpy ray caster (float64): one world-space ray per
+  pixel centre, nearest ray/triangle hit, world-space (= perspective-correct) barycentrics,
+  the same illumination model in numpy. Small scenes only.
+
+Both implement docs/DESIGN.md exactly:
+
+* clip = P·V·M·[x, y, z, 1]; glViewport(0, 0, W, H); glDepthRange(0, 1); depth test GL_LESS
+  (ties keep the face drawn first, i.e. the smaller face index); pixel centres at
+  (i + 0.5, j + 0.5); images are returned top row first.
+* Front faces are counter-clockwise; face normal = normalize((v1 − v0) × (v2 − v1)) of the
+  WORLD-space vertices.
+* Illumination in world space (P world position, N world normal, E = normalize(eye − P) with
+  eye = inverse(view)[:3, 3]):
+      C = clamp(C_obj·(ka·Σ I_a + Σ kd·I_l·max(N·L, 0)·att) + Σ ks·I_l·spec·att, 0, 1)
+  spec = max(H·N, 0)^ns (blinn, H = normalize(L + E)) or max(E·R, 0)^ns (phong,
+  R = 2N(N·L) − L), and spec = 0 where N·L <= 0.
+* When culling is off (two-sided lighting) the normal is turned towards the eye at every
+  shading point: N ← −N where N·E < 0.
+* flat: lit once per face at its world centroid with the face normal, C_obj = mean of the
+  three vertex colours. gouraud: lit at each vertex with the world vertex normal
+  normalize(normal_matrix·n), colour interpolated. phong: world position, unit world vertex
+  normal and C_obj interpolated, normal renormalised, lit per pixel.
+
+Both return `dict(rgb=float32[H, W, 3], mask=bool[H, W], depth=float32[H, W] (window depth,
+1 for background), face_id=int32[H, W] (-1 for background))`, top row first.
+
+Lights are dicts: `{"type": "ambient", "color": [3], "intensity": s}`,
+`{"type": "point", "position": [3], "color", "intensity", "attenuation": [c, l, q]}`,
+`{"type": "directional", "direction": [3] (towards the light), "color", "intensity"}`.
+The material is a dict `{"color": [3], "ka", "kd", "ks", "shininess", "specular"}`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_LIGHTS = 16  # per kind (ambient, point, directional)
+SHADINGS = ("flat", "gouraud", "phong")
+
+__all__ = [
+    "MAX_LIGHTS",
+    "gl_available",
+    "gl_renderer_name",
+    "render_gl",
+    "render_gl_image8",
+    "raycast_reference",
+    "illuminate_np",
+    "look_at_np",
+    "perspective_np",
+    "ortho_np",
+    "to_image8",
+]
+
+# --------------------------------------------------------------------------------------
+# Small numpy helpers (matrices with the same conventions as diffrast.transforms)
+# --------------------------------------------------------------------------------------
+
+
+def _normalize(v, axis=-1):
+    n = np.linalg.norm(v, axis=axis, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def look_at_np(eye, target, up) -> np.ndarray:
+    """gluLookAt: rows u, v, n of the camera basis times T(−eye)."""
+    eye, target, up = (np.asarray(a, np.float64) for a in (eye, target, up))
+    n = _normalize(eye - target)
+    u = _normalize(np.cross(up, n))
+    v = np.cross(n, u)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3] = u, v, n
+    m[:3, 3] = -m[:3, :3] @ eye
+    return m
+
+
+def perspective_np(fov_y_deg, aspect, near, far) -> np.ndarray:
+    """gluPerspective (fov_y in degrees)."""
+    f = 1.0 / np.tan(np.deg2rad(fov_y_deg) / 2)
+    return np.array([
+        [f / aspect, 0, 0, 0],
+        [0, f, 0, 0],
+        [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)],
+        [0, 0, -1, 0],
+    ], np.float64)
+
+
+def ortho_np(left, right, bottom, top, near, far) -> np.ndarray:
+    """glOrtho."""
+    return np.array([
+        [2 / (right - left), 0, 0, -(right + left) / (right - left)],
+        [0, 2 / (top - bottom), 0, -(top + bottom) / (top - bottom)],
+        [0, 0, -2 / (far - near), -(far + near) / (far - near)],
+        [0, 0, 0, 1],
+    ], np.float64)
+
+
+def to_image8(rgb) -> np.ndarray:
+    """round(255·C) as uint8 (DESIGN.md's 8-bit output)."""
+    return np.round(255.0 * np.clip(np.asarray(rgb, np.float64), 0, 1)).astype(np.uint8)
+
+
+def _parse_lights(lights):
+    """Split the light dicts into (ambient I[K,3], point (pos, I, att), directional (L, I))."""
+    amb, pts_p, pts_i, pts_a, dirs_l, dirs_i = [], [], [], [], [], []
+    for k, light in enumerate(lights or ()):
+        kind = light.get("type")
+        rgb = np.asarray(light.get("color", (1.0, 1.0, 1.0)), np.float64).reshape(3)
+        rgb = rgb * float(np.asarray(light.get("intensity", 1.0)))
+        if kind == "ambient":
+            amb.append(rgb)
+        elif kind == "point":
+            pts_p.append(np.asarray(light["position"], np.float64).reshape(3))
+            pts_i.append(rgb)
+            pts_a.append(np.asarray(light.get("attenuation", (1.0, 0.0, 0.0)),
+                                    np.float64).reshape(3))
+        elif kind == "directional":
+            dirs_l.append(_normalize(np.asarray(light["direction"], np.float64).reshape(3)))
+            dirs_i.append(rgb)
+        else:
+            raise ValueError(f"lights[{k}]['type'] must be 'ambient', 'point' or "
+                             f"'directional'; got {kind!r}")
+
+    def arr(x):
+        return np.asarray(x, np.float64).reshape(-1, 3)
+
+    return (arr(amb), (arr(pts_p), arr(pts_i), arr(pts_a)), (arr(dirs_l), arr(dirs_i)))
+
+
+def _parse_material(material):
+    m = dict(material)
+    spec = m.get("specular", "blinn")
+    if spec not in ("blinn", "phong"):
+        raise ValueError(f"material['specular'] must be 'blinn' or 'phong'; got {spec!r}")
+    return dict(
+        color=np.asarray(m.get("color", (0.7, 0.7, 0.7)), np.float64).reshape(3),
+        ka=float(np.asarray(m.get("ka", 0.1))),
+        kd=float(np.asarray(m.get("kd", 0.7))),
+        ks=float(np.asarray(m.get("ks", 0.4))),
+        shininess=float(np.asarray(m.get("shininess", 32.0))),
+        specular=spec,
+    )
+
+
+def illuminate_np(points, normals, eye, c_obj, material, lights, *, two_sided=False):
+    """The illumination model in float64 numpy, [N, 3] in → [N, 3] clamped RGB out.
+
+    `normals` are normalised here. With `two_sided`, N is flipped where N·E < 0.
+    """
+    mat = _parse_material(material)
+    (amb, (pp, pi, pa), (dl, di)) = _parse_lights(lights)
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    n = _normalize(np.asarray(normals, np.float64).reshape(-1, 3))
+    c_obj = np.broadcast_to(np.asarray(c_obj, np.float64), p.shape)
+    e = _normalize(np.asarray(eye, np.float64).reshape(1, 3) - p)
+    if two_sided:
+        n = np.where((np.sum(n * e, -1) < 0)[:, None], -n, n)
+    diffuse = np.zeros_like(p)
+    specular = np.zeros_like(p)
+
+    def add(l_vec, rgb, att):
+        nonlocal diffuse, specular
+        ndl = np.sum(n * l_vec, -1)
+        if mat["specular"] == "blinn":
+            cos_s = np.sum(_normalize(l_vec + e) * n, -1)
+        else:
+            r = 2 * n * ndl[:, None] - l_vec
+            cos_s = np.sum(e * r, -1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.where(ndl > 0, np.power(np.maximum(cos_s, 0.0), mat["shininess"]), 0.0)
+        diffuse = diffuse + (mat["kd"] * np.maximum(ndl, 0.0) * att)[:, None] * rgb
+        specular = specular + (mat["ks"] * s * att)[:, None] * rgb
+
+    for pos, rgb, (c, lin, q) in zip(pp, pi, pa):
+        to_l = pos - p
+        d = np.linalg.norm(to_l, axis=-1)
+        add(_normalize(to_l), rgb, 1.0 / (c + lin * d + q * d * d))
+    for l_dir, rgb in zip(dl, di):
+        add(np.broadcast_to(l_dir, p.shape), rgb, np.ones(p.shape[0]))
+    c = c_obj * (mat["ka"] * amb.sum(0) + diffuse) + specular
+    return np.clip(c, 0.0, 1.0)
+
+
+def _prepare(vertices, faces, normals, colors, model, view, material, shading):
+    """Common input validation; returns float64 arrays and derived world quantities."""
+    if shading not in SHADINGS:
+        raise ValueError(f"shading must be one of {SHADINGS}; got {shading!r}")
+    v = np.asarray(vertices, np.float64).reshape(-1, 3)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise ValueError("faces index out of range")
+    mat = _parse_material(material)
+    if colors is None:
+        col = np.broadcast_to(mat["color"], v.shape).copy()
+    else:
+        col = np.asarray(colors, np.float64).reshape(-1, 3)
+    if normals is None:
+        if shading != "flat":
+            raise ValueError(f"shading={shading!r} needs vertex normals")
+        nrm = np.zeros_like(v)
+    else:
+        nrm = np.asarray(normals, np.float64).reshape(-1, 3)
+    model = np.eye(4) if model is None else np.asarray(model, np.float64).reshape(4, 4)
+    view = np.asarray(view, np.float64).reshape(4, 4)
+    normal_matrix = np.linalg.inv(model[:3, :3]).T
+    eye = np.linalg.inv(view)[:3, 3]
+    return v, f, nrm, col, model, view, normal_matrix, eye
+
+
+# --------------------------------------------------------------------------------------
+# OpenGL (moderngl + EGL)
+# --------------------------------------------------------------------------------------
+
+_GL = {"tried": False, "ctx": None, "error": None, "programs": {}}
+
+_LIGHTING_GLSL = """
+#define MAX_LIGHTS %(max_lights)d
+uniform vec3 u_eye;
+uniform int u_two_sided;
+uniform float u_ka;
+uniform float u_kd;
+uniform float u_ks;
+uniform float u_ns;
+uniform int u_blinn;
+uniform int u_n_amb;
+uniform vec3 u_amb_I[MAX_LIGHTS];
+uniform int u_n_point;
+uniform vec3 u_pt_pos[MAX_LIGHTS];
+uniform vec3 u_pt_I[MAX_LIGHTS];
+uniform vec3 u_pt_att[MAX_LIGHTS];
+uniform int u_n_dir;
+uniform vec3 u_dir_L[MAX_LIGHTS];
+uniform vec3 u_dir_I[MAX_LIGHTS];
+
+vec3 safe_normalize(vec3 v) {
+    float l = length(v);
+    return l > 0.0 ? v / l : vec3(0.0);
+}
+
+void light_term(vec3 N, vec3 E, vec3 L, vec3 I, float att, inout vec3 diff, inout vec3 spec) {
+    float ndl = dot(N, L);
+    diff += u_kd * I * (max(ndl, 0.0) * att);
+    if (ndl > 0.0) {
+        float c;
+        if (u_blinn != 0) {
+            c = dot(safe_normalize(L + E), N);
+        } else {
+            c = dot(E, 2.0 * N * ndl - L);
+        }
+        float s = c > 0.0 ? pow(c, u_ns) : 0.0;
+        spec += u_ks * I * (s * att);
+    }
+}
+
+vec3 illuminate(vec3 P, vec3 N, vec3 c_obj) {
+    N = safe_normalize(N);
+    vec3 E = safe_normalize(u_eye - P);
+    if (u_two_sided != 0 && dot(N, E) < 0.0) N = -N;
+    vec3 amb = vec3(0.0);
+    for (int i = 0; i < u_n_amb; ++i) amb += u_amb_I[i];
+    vec3 diff = vec3(0.0);
+    vec3 spec = vec3(0.0);
+    for (int i = 0; i < u_n_point; ++i) {
+        vec3 to_l = u_pt_pos[i] - P;
+        float d = length(to_l);
+        vec3 L = safe_normalize(to_l);
+        float att = 1.0 / (u_pt_att[i].x + u_pt_att[i].y * d + u_pt_att[i].z * d * d);
+        light_term(N, E, L, u_pt_I[i], att, diff, spec);
+    }
+    for (int i = 0; i < u_n_dir; ++i) {
+        light_term(N, E, u_dir_L[i], u_dir_I[i], 1.0, diff, spec);
+    }
+    return clamp(c_obj * (u_ka * amb + diff) + spec, 0.0, 1.0);
+}
+""" % {"max_lights": MAX_LIGHTS}
+
+_HEADER = "#version 330 core\nprecision highp float;\nprecision highp int;\n"
+
+_VS = {
+    "flat": _HEADER + _LIGHTING_GLSL + """
+uniform mat4 u_mvp;
+uniform mat4 u_model;
+in vec3 in_pos;
+in vec3 in_v0;
+in vec3 in_v1;
+in vec3 in_v2;
+in vec3 in_c0;
+in vec3 in_c1;
+in vec3 in_c2;
+flat out vec3 v_color;
+void main() {
+    vec3 w0 = (u_model * vec4(in_v0, 1.0)).xyz;
+    vec3 w1 = (u_model * vec4(in_v1, 1.0)).xyz;
+    vec3 w2 = (u_model * vec4(in_v2, 1.0)).xyz;
+    vec3 n = cross(w1 - w0, w2 - w1);
+    vec3 c_world = (w0 + w1 + w2) / 3.0;
+    v_color = illuminate(c_world, n, (in_c0 + in_c1 + in_c2) / 3.0);
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+""",
+    "gouraud": _HEADER + _LIGHTING_GLSL + """
+uniform mat4 u_mvp;
+uniform mat4 u_model;
+uniform mat3 u_normal_matrix;
+in vec3 in_pos;
+in vec3 in_nrm;
+in vec3 in_col;
+smooth out vec3 v_color;
+void main() {
+    vec3 P = (u_model * vec4(in_pos, 1.0)).xyz;
+    vec3 N = safe_normalize(u_normal_matrix * in_nrm);
+    v_color = illuminate(P, N, in_col);
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+""",
+    "phong": _HEADER + """
+uniform mat4 u_mvp;
+uniform mat4 u_model;
+uniform mat3 u_normal_matrix;
+in vec3 in_pos;
+in vec3 in_nrm;
+in vec3 in_col;
+smooth out vec3 v_P;
+smooth out vec3 v_N;
+smooth out vec3 v_C;
+vec3 safe_normalize_v(vec3 v) {
+    float l = length(v);
+    return l > 0.0 ? v / l : vec3(0.0);
+}
+void main() {
+    v_P = (u_model * vec4(in_pos, 1.0)).xyz;
+    v_N = safe_normalize_v(u_normal_matrix * in_nrm);
+    v_C = in_col;
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+""",
+}
+
+_FS = {
+    "flat": _HEADER + """
+flat in vec3 v_color;
+out vec4 frag;
+void main() { frag = vec4(v_color, float(gl_PrimitiveID + 1)); }
+""",
+    "gouraud": _HEADER + """
+smooth in vec3 v_color;
+out vec4 frag;
+void main() { frag = vec4(v_color, float(gl_PrimitiveID + 1)); }
+""",
+    "phong": _HEADER + _LIGHTING_GLSL + """
+smooth in vec3 v_P;
+smooth in vec3 v_N;
+smooth in vec3 v_C;
+out vec4 frag;
+void main() {
+    frag = vec4(illuminate(v_P, safe_normalize(v_N), v_C), float(gl_PrimitiveID + 1));
+}
+""",
+}
+
+
+def _context():
+    """The process-wide headless EGL context (created once); raises on failure."""
+    if not _GL["tried"]:
+        _GL["tried"] = True
+        try:
+            import moderngl
+
+            _GL["ctx"] = moderngl.create_standalone_context(require=330, backend="egl")
+        except Exception as exc:  # noqa: BLE001 - any failure means "no GL here"
+            _GL["error"] = exc
+    if _GL["ctx"] is None:
+        raise RuntimeError(f"no headless OpenGL (EGL) context: {_GL['error']!r}")
+    return _GL["ctx"]
+
+
+def gl_available() -> bool:
+    """True when a headless OpenGL 3.3 context can be created (tried once, cached)."""
+    try:
+        _context()
+        return True
+    except Exception:  # noqa: BLE001
+        return False
+
+
+def gl_renderer_name() -> str:
+    """GL_RENDERER of the context (e.g. 'llvmpipe (LLVM 15.0.6, 256 bits)')."""
+    return str(_context().info.get("GL_RENDERER", "?"))
+
+
+def _program(shading):
+    progs = _GL["programs"]
+    if shading not in progs:
+        progs[shading] = _context().program(vertex_shader=_VS[shading],
+                                            fragment_shader=_FS[shading])
+    return progs[shading]
+
+
+def _set(prog, name, value):
+    """Set a uniform if the linker kept it (unused uniforms are optimised out)."""
+    try:
+        u = prog[name]
+    except KeyError:
+        return
+    if isinstance(value, (bytes, bytearray)):
+        u.write(value)
+    else:
+        u.value = value
+
+
+def _mat_bytes(m):
+    """Column-major float32 bytes of a (column-vector convention) numpy matrix."""
+    return np.ascontiguousarray(np.asarray(m, np.float64).T, dtype=np.float32).tobytes()
+
+
+def _vec3_array_bytes(a):
+    out = np.zeros((MAX_LIGHTS, 3), np.float32)
+    out[: len(a)] = a
+    return out.tobytes()
+
+
+def _set_lighting(prog, eye, mat, lights, two_sided):
+    (amb, (pp, pi, pa), (dl, di)) = _parse_lights(lights)
+    for kind, n in (("ambient", len(amb)), ("point", len(pp)), ("directional", len(dl))):
+        if n > MAX_LIGHTS:
+            raise ValueError(f"render_gl supports at most {MAX_LIGHTS} {kind} lights; got {n}")
+    _set(prog, "u_eye", tuple(float(x) for x in eye))
+    _set(prog, "u_two_sided", int(two_sided))
+    _set(prog, "u_ka", mat["ka"])
+    _set(prog, "u_kd", mat["kd"])
+    _set(prog, "u_ks", mat["ks"])
+    _set(prog, "u_ns", mat["shininess"])
+    _set(prog, "u_blinn", int(mat["specular"] == "blinn"))
+    _set(prog, "u_n_amb", len(amb))
+    _set(prog, "u_amb_I", _vec3_array_bytes(amb))
+    _set(prog, "u_n_point", len(pp))
+    _set(prog, "u_pt_pos", _vec3_array_bytes(pp))
+    _set(prog, "u_pt_I", _vec3_array_bytes(pi))
+    _set(prog, "u_pt_att", _vec3_array_bytes(pa))
+    _set(prog, "u_n_dir", len(dl))
+    _set(prog, "u_dir_L", _vec3_array_bytes(dl))
+    _set(prog, "u_dir_I", _vec3_array_bytes(di))
+
+
+def render_gl(*, vertices, faces, normals=None, colors=None, model=None, view, projection,
+              width, height, lights, material, shading="phong", cull_backfaces=True,
+              background=(0.0, 0.0, 0.0)):
+    """Render one mesh with OpenGL (see the module docstring for the exact image formation).
+
+    GL state: RGBA32F colour renderbuffer + DEPTH_COMPONENT24 renderbuffer, no multisampling,
+    glViewport(0, 0, W, H), default glDepthRange(0, 1), no depth clamp, GL_DEPTH_TEST with
+    GL_LESS, depth cleared to 1, colour cleared to (background, 0), no blending, GL_CULL_FACE
+    (back, front face CCW) iff `cull_backfaces`; non-indexed glDrawArrays(GL_TRIANGLES) of the
+    de-indexed faces, so gl_PrimitiveID is the face index (written into alpha as id + 1).
+    """
+    import moderngl
+
+    ctx = _context()
+    v, f, nrm, col, model, view, normal_matrix, eye = _prepare(
+        vertices, faces, normals, colors, model, view, material, shading)
+    mat = _parse_material(material)
+    proj = np.asarray(projection, np.float64).reshape(4, 4)
+    width, height = int(width), int(height)
+    bg = np.asarray(background, np.float64).reshape(3)
+    mvp = proj @ view @ model
+
+    prog = _program(shading)
+    _set(prog, "u_mvp", _mat_bytes(mvp))
+    _set(prog, "u_model", _mat_bytes(model))
+    _set(prog, "u_normal_matrix", _mat_bytes(normal_matrix))
+    _set_lighting(prog, eye, mat, lights, two_sided=not cull_backfaces)
+
+    def per_corner(a):  # [V, 3] → de-indexed [3F, 3]
+        return a[f].reshape(-1, 3)
+
+    if shading == "flat":
+        names = ["in_pos", "in_v0", "in_v1", "in_v2", "in_c0", "in_c1", "in_c2"]
+        cols = [per_corner(v)] + [np.repeat(v[f[:, k]], 3, axis=0) for k in range(3)]
+        cols += [np.repeat(col[f[:, k]], 3, axis=0) for k in range(3)]
+    else:
+        names = ["in_pos", "in_nrm", "in_col"]
+        cols = [per_corner(v), per_corner(nrm), per_corner(col)]
+    data = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32)
+
+    color_rb = ctx.renderbuffer((width, height), components=4, dtype="f4")
+    depth_rb = ctx.depth_renderbuffer((width, height))
+    fbo = ctx.framebuffer(color_attachments=[color_rb], depth_attachment=depth_rb)
+    resources = [fbo, color_rb, depth_rb]
+    try:
+        fbo.use()
+        ctx.viewport = (0, 0, width, height)
+        ctx.scissor = None
+        ctx.disable(moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.depth_func = "<"
+        if cull_backfaces:
+            ctx.enable(moderngl.CULL_FACE)
+            ctx.front_face = "ccw"
+            ctx.cull_face = "back"
+        else:
+            ctx.disable(moderngl.CULL_FACE)
+        fbo.clear(red=float(bg[0]), green=float(bg[1]), blue=float(bg[2]), alpha=0.0,
+                  depth=1.0)
+        if len(f):
+            vbo = ctx.buffer(data.tobytes())
+            resources.append(vbo)
+            vao = ctx.vertex_array(prog, [(vbo, " ".join(["3f"] * len(names)), *names)])
+            resources.append(vao)
+            vao.render(moderngl.TRIANGLES, vertices=3 * len(f))
+        ctx.finish()
+        rgba = np.frombuffer(fbo.read(components=4, dtype="f4", clamp=False),
+                             np.float32).reshape(height, width, 4)[::-1]
+        depth = np.frombuffer(fbo.read(components=1, attachment=-1, dtype="f4"),
+                              np.float32).reshape(height, width)[::-1]
+    finally:
+        for r in reversed(resources):
+            r.release()
+    mask = rgba[..., 3] > 0.5
+    face_id = np.where(mask, np.rint(rgba[..., 3]).astype(np.int64) - 1, -1).astype(np.int32)
+    rgb = np.where(mask[..., None], rgba[..., :3], bg.astype(np.float32)).astype(np.float32)
+    depth = np.where(mask, depth, np.float32(1.0)).astype(np.float32)
+    return dict(rgb=np.ascontiguousarray(rgb), mask=mask, depth=np.ascontiguousarray(depth),
+                face_id=face_id)
+
+
+def render_gl_image8(**kwargs) -> np.ndarray:
+    """`render_gl(...)["rgb"]` as round(255·C) uint8 [H, W, 3]."""
+    return to_image8(render_gl(**kwargs)["rgb"])
+
+
+# --------------------------------------------------------------------------------------
+# Brute-force numpy ray caster (the second, GL-free reference)
+# --------------------------------------------------------------------------------------
+
+
+def raycast_reference(*, vertices, faces, normals=None, colors=None, model=None, view,
+                      projection, width, height, lights, material, shading="phong",
+                      cull_backfaces=True, background=(0.0, 0.0, 0.0), chunk=32):
+    """Same arguments and result as `render_gl`, by ray casting in float64 numpy.
+
+    One ray per pixel centre from the unprojected near point (z_ndc = −1) to the far point
+    (z_ndc = +1), so the ray parameter t ∈ [0, 1] is exactly the clip volume in depth
+    (x/y outside the image never get a ray). Möller–Trumbore against every face (loop over
+    chunks of faces, vectorised over pixels); nearest t wins, ties keep the smaller face
+    index (GL_LESS). Back faces (det <= 0, i.e. CW on screen) are skipped when culling.
+    Edges are inclusive (no top-left rule): only exact ties on an edge can differ from GL.
+    """
+    v, f, nrm, col, model, view, normal_matrix, eye = _prepare(
+        vertices, faces, normals, colors, model, view, material, shading)
+    proj = np.asarray(projection, np.float64).reshape(4, 4)
+    width, height = int(width), int(height)
+    bg = np.asarray(background, np.float64).reshape(3)
+    two_sided = not cull_backfaces
+
+    w = v @ model[:3, :3].T + model[:3, 3]  # world vertices
+    vp = proj @ view
+    inv_vp = np.linalg.inv(vp)
+    cols, rows = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    x_ndc = 2.0 * cols / width - 1.0
+    y_ndc = 2.0 * (height - rows) / height - 1.0  # image row → window y (flipped)
+
+    def unproject(z):
+        h = np.stack([x_ndc, y_ndc, np.full_like(x_ndc, z), np.ones_like(x_ndc)], -1)
+        p = h.reshape(-1, 4) @ inv_vp.T
+        return p[:, :3] / p[:, 3:4]
+
+    origin = unproject(-1.0)
+    direction = unproject(1.0) - origin  # t ∈ [0, 1] spans near → far
+    npix = origin.shape[0]
+    best_t = np.full(npix, np.inf)
+    best_f = np.full(npix, -1, np.int64)
+    best_u = np.zeros(npix)
+    best_v = np.zeros(npix)
+
+    w0_all, w1_all, w2_all = w[f[:, 0]], w[f[:, 1]], w[f[:, 2]]
+    for s in range(0, len(f), chunk):
+        w0, w1, w2 = w0_all[s:s + chunk], w1_all[s:s + chunk], w2_all[s:s + chunk]
+        e1 = (w1 - w0)[None]  # [1, C, 3]
+        e2 = (w2 - w0)[None]
+        d = direction[:, None, :]  # [N, 1, 3]
+        pvec = np.cross(d, e2)  # [N, C, 3]
+        det = np.sum(e1 * pvec, -1)  # [N, C]; det = −d·(e1×e2): > 0 ⇔ front (CCW)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / det
+            tvec = origin[:, None, :] - w0[None]
+            u = np.sum(tvec * pvec, -1) * inv
+            qvec = np.cross(tvec, e1)
+            vv = np.sum(d * qvec, -1) * inv
+            t = np.sum(e2 * qvec, -1) * inv
+        ok = (det != 0) & (u >= 0) & (vv >= 0) & (u + vv <= 1) & (t >= 0) & (t <= 1)
+        if cull_backfaces:
+            ok &= det > 0
+        t = np.where(ok, t, np.inf)
+        k = np.argmin(t, axis=1)  # first minimum → smaller face index on ties
+        tk = t[np.arange(npix), k]
+        better = tk < best_t
+        best_t = np.where(better, tk, best_t)
+        best_f = np.where(better, s + k, best_f)
+        best_u = np.where(better, u[np.arange(npix), k], best_u)
+        best_v = np.where(better, vv[np.arange(npix), k], best_v)
+
+    hit = best_f >= 0
+    idx = np.nonzero(hit)[0]
+    fh = f[best_f[idx]]  # [M, 3] vertex indices of the hit faces
+    b = np.stack([1.0 - best_u[idx] - best_v[idx], best_u[idx], best_v[idx]], -1)  # [M, 3]
+    p_hit = origin[idx] + best_t[idx, None] * direction[idx]
+
+    rgb = np.broadcast_to(bg, (npix, 3)).copy()
+    if len(idx):
+        if shading == "flat":
+            fw0, fw1, fw2 = w0_all[best_f[idx]], w1_all[best_f[idx]], w2_all[best_f[idx]]
+            n_face = np.cross(fw1 - fw0, fw2 - fw1)
+            centroid = (fw0 + fw1 + fw2) / 3.0
+            c_face = col[fh].mean(axis=1)
+            shade = illuminate_np(centroid, n_face, eye, c_face, material, lights,
+                                  two_sided=two_sided)
+        else:
+            n_world = _normalize(nrm @ normal_matrix.T)  # unit world vertex normals
+            if shading == "gouraud":
+                c_vert = illuminate_np(w, n_world, eye, col, material, lights,
+                                       two_sided=two_sided)
+                shade = np.einsum("mk,mkc->mc", b, c_vert[fh])
+            else:
+                n_pix = np.einsum("mk,mkc->mc", b, n_world[fh])
+                c_pix = np.einsum("mk,mkc->mc", b, col[fh])
+                shade = illuminate_np(p_hit, n_pix, eye, c_pix, material, lights,
+                                      two_sided=two_sided)
+        rgb[idx] = shade
+
+    depth = np.ones(npix)
+    if len(idx):
+        clip = np.concatenate([p_hit, np.ones((len(idx), 1))], 1) @ vp.T
+        depth[idx] = (clip[:, 2] / clip[:, 3] + 1.0) / 2.0
+    face_id = np.where(hit, best_f, -1)
+    return dict(rgb=rgb.reshape(height, width, 3).astype(np.float32),
+                mask=hit.reshape(height, width),
+                depth=depth.reshape(height, width).astype(np.float32),
+                face_id=face_id.reshape(height, width).astype(np.int32))
