@@ -134,6 +134,23 @@ class Camera(eqx.Module):
         ])
         return cls(view, proj, near, far, width, height)
 
+    @classmethod
+    def from_pose(cls, camera_to_world, *, fov_y=45.0, near=0.1, far=100.0, width: int = 256,
+                  height: int = 256) -> Camera:
+        """Perspective camera from its pose: the 4x4 rigid transform camera → world.
+
+        The camera looks down its own −z axis with +y up (OpenGL); `view = inverse(pose)`.
+        """
+        pose = as_float(camera_to_world)
+        if pose.shape != (4, 4):
+            raise ValueError(f"Camera.from_pose(camera_to_world=...) must be 4x4; got {pose.shape}")
+        _check_size(width, height)
+        _check_near_far(near, far)
+        fov = as_float(fov_y, pose.dtype) * (math.pi / 180)
+        proj = tf.perspective(fov, width / height, as_float(near, pose.dtype),
+                              as_float(far, pose.dtype))
+        return cls(tf.invert_affine(pose), proj, near, far, width, height)
+
     # ---------------------------------------------------------------- derived values
     def to_opencv(self):
         """`(K, R, t)` of this (perspective) camera in OpenCV's conventions."""

@@ -74,6 +74,7 @@ def clip_near(
                       jnp.where((n_in == 2)[:, None, None], two_in_0, ident))
     second = jnp.where((n_in == 2)[:, None, None], two_in_1, zero)
     rotated = jnp.stack([first, second], axis=1)  # [F, 2, 3, 3] weights over rotated vertices
-    weights = jnp.einsum("fsvj,fji->fsvi", rotated, perm)
+    # Explicit multiply-and-sum: XLA:CPU runs tiny batched dot_generals very slowly.
+    weights = jnp.sum(rotated[..., :, None] * perm[:, None, None, :, :], axis=-2)
     valid = jnp.stack([n_in >= 1, n_in == 2], axis=1)
     return weights, valid

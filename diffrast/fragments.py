@@ -67,7 +67,7 @@ def make_fragments(
     z_ndc = jnp.sum(lam * tris.z[tri], axis=-1)
     q = safe_divide(lam, tris.w[tri])
     b_sub = safe_divide(q, jnp.sum(q, axis=-1, keepdims=True))
-    bary = jnp.einsum("nk,nki->ni", b_sub, tris.weights[tri])
+    bary = jnp.sum(b_sub[:, :, None] * tris.weights[tri], axis=1)  # no tiny batched dots
     if with_distance:
         d2 = jnp.minimum(
             jnp.minimum(_segment_dist2(p, xy[:, 0], xy[:, 1]), _segment_dist2(p, xy[:, 1], xy[:, 2])),
@@ -84,7 +84,7 @@ def interpolate(
 ) -> Float[Array, "N C"]:
     """Interpolate per-vertex `attributes` at the fragments (perspective-correct)."""
     corner = attributes[faces[frags.face]]  # [N, 3, C]
-    return jnp.einsum("ni,nic->nc", frags.bary, corner)
+    return jnp.sum(frags.bary[:, :, None] * corner, axis=1)
 
 
 def select(mask: Bool[Array, " N"], x: Array, fill=0) -> Array:

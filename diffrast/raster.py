@@ -60,7 +60,7 @@ def setup_triangles(
     """Clip, divide and map to the window every face (differentiable in `clip_vertices`)."""
     cf = clip_vertices[faces]  # [F, 3, 4]
     weights, clip_valid = clip_near(cf)
-    sub = jnp.einsum("fsvi,fic->fsvc", weights, cf).reshape(-1, 3, 4)
+    sub = jnp.sum(weights[..., None] * cf[:, None, None, :, :], axis=-2).reshape(-1, 3, 4)
     weights = weights.reshape(-1, 3, 3)
     clip_valid = clip_valid.reshape(-1)
     w = sub[..., 3]

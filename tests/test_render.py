@@ -112,12 +112,12 @@ def test_jacfwd_equals_jacrev():
     def f(params):
         scene = _scene(rotvec=params[:3], translation=params[3:])
         out = dr.render(scene, dr.RenderSettings(**SOFT, capacity=8192))
-        return out.rgb.reshape(-1)
+        return jnp.mean(out.rgb, axis=-1).reshape(-1)  # W·H outputs keep jacrev cheap
 
     x = jnp.array([0.1, 0.5, -0.2, 0.05, -0.03, 0.1])
     jf = jax.jacfwd(f)(x)
     jr = jax.jacrev(f)(x)
-    assert jf.shape == (W * H * 3, 6)
+    assert jf.shape == (W * H, 6)
     assert float(jnp.abs(jf).max()) > 1e-3
     np.testing.assert_allclose(jf, jr, atol=1e-10, rtol=1e-8)
 
