@@ -7,7 +7,8 @@ settings (grad, jvp, jacfwd, jacrev) and `vmap`-able over cameras, lights and ma
 
 Fragment capacity: the number of (pixel, triangle) candidate slots is a static shape. With
 `capacity=None` and concrete inputs, `render` plans it on the host from the scene (a cheap
-O(F) pass), rounded up to a power of two so small changes never recompile. Under an outer
+O(F) pass) with a 25 % margin, rounded to one of a few sizes (`2^k · (1 + j/8)`) so small
+changes never recompile. Under an outer
 `jit`/`vmap`/`grad`, no host planning is possible: a default of `4·P + 2·T` slots (hard) or
 `16·P + 4·T` (soft) is used, and if the scene needs more, rendering fails with an error that
 says so — call `plan_capacity(scene, settings)` outside the transformation and pass
@@ -182,11 +183,15 @@ def _is_traced(tree) -> bool:
 
 
 def _round_capacity(n: float) -> int:
-    return max(1024, 1 << max(0, math.ceil(math.log2(max(n, 1.0)))))
+    """Round up to `2^k · (1 + j/8)` (at least 1024): at most 12.5 % waste, few distinct sizes."""
+    n = max(float(n), 1024.0)
+    k = math.floor(math.log2(n)) - 3
+    step = 1 << k
+    return step * math.ceil(n / step)
 
 
 def plan_capacity(scene: Scene, settings: RenderSettings, margin: float = 1.25) -> int:
-    """Fragment slots for this scene: `needed · margin`, rounded up to a power of two.
+    """Fragment slots for this scene: `needed · margin`, rounded up to `2^k · (1 + j/8)`.
 
     Needs concrete (untraced) inputs; call it outside `jit`/`vmap`/`grad` and pass the result
     as `RenderSettings(capacity=...)` (for a batch, plan each item and take the max).

@@ -196,11 +196,11 @@ def test_scales_80k_faces_soft_with_gradients_under_1gb():
                             fov_y=45.0, width=256, height=256)
     scene = dr.Scene(mesh, cam, (dr.PointLight(position=jnp.array([2.0, 2.0, 2.0], jnp.float32)),),
                      dr.Material(color=jnp.array([0.7, 0.5, 0.3], jnp.float32)))
-    settings = dr.RenderSettings(mode="soft", sigma=jnp.float32(1e-5), gamma=jnp.float32(1e-4),
+    settings = dr.RenderSettings(mode="soft", sigma=jnp.float32(1e-4), gamma=jnp.float32(1e-4),
                                  eps=jnp.float32(1e-4), background=jnp.zeros(3, jnp.float32),
                                  background_depth=jnp.float32(1e-3))
     cap = dr.plan_capacity(scene, settings)
-    settings = dr.RenderSettings(mode="soft", sigma=jnp.float32(1e-5), gamma=jnp.float32(1e-4),
+    settings = dr.RenderSettings(mode="soft", sigma=jnp.float32(1e-4), gamma=jnp.float32(1e-4),
                                  eps=jnp.float32(1e-4), background=jnp.zeros(3, jnp.float32),
                                  background_depth=jnp.float32(1e-3), capacity=cap)
 
@@ -212,5 +212,5 @@ def test_scales_80k_faces_soft_with_gradients_under_1gb():
     compiled = jax.jit(jax.grad(loss)).lower(mesh.vertices).compile()
     mem = compiled.memory_analysis()
     peak = (mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes)
-    assert cap > 1_000_000  # a real, dense workload (about a million fragment slots or more)
+    assert cap > 2_000_000  # a real, dense workload (millions of fragment slots)
     assert peak < 1 << 30, f"peak {peak / 2**20:.0f} MiB for {cap} slots"

@@ -1,0 +1,122 @@
+"""Smoke test of the benchmark suite (`python -m benchmarks.run`) and its memory-scaling guard.
+
+No timing is asserted anywhere: the CI machine is shared and small. The suite runs in-process
+in a tiny configuration (1,280 faces at 64², hard mode, one timed run) and the test checks the
+structure of the JSON it writes, the skip bookkeeping and the markdown report.
+
+The scaling guard compiles (never runs) the soft forward+backward pass and reads XLA's
+`memory_analysis()`, so it is deterministic and independent of machine load.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax.numpy as jnp
+import pytest
+
+from benchmarks import run as bench
+
+
+def _main(tmp_path, *extra):
+    out = tmp_path / "results.json"
+    md = tmp_path / "RESULTS.md"
+    argv = ["--quick", "--faces", "1280", "--sizes", "64", "--modes", "hard", "--batch", "1",
+            "--repeats", "1", "--no-targets", "--out", str(out), "--write-results", str(md),
+            *extra]
+    results = bench.main(argv, log=lambda *a, **k: None)
+    return results, out, md
+
+
+def test_quick_run_json_structure(tmp_path):
+    results, out, md = _main(tmp_path)
+    on_disk = json.loads(out.read_text())
+    assert on_disk["schema"] == bench.SCHEMA == results["schema"]
+    for key in ("date", "command", "machine", "versions", "config", "scene", "llvmpipe",
+                "cases", "targets"):
+        assert key in on_disk, key
+    m = on_disk["machine"]
+    assert m["cpu_model"] and m["cores"] >= 1 and len(m["loadavg_start"]) == 3
+    for key in ("python", "jax", "jaxlib", "numpy", "moderngl", "gl_renderer"):
+        assert key in on_disk["versions"], key
+
+    (case,) = on_disk["cases"]
+    assert case["status"] == "ok", case.get("reason")
+    assert (case["mode"], case["faces"], case["size"], case["batch"]) == ("hard", 1280, 64, 1)
+    assert case["fragments_needed"] > 0 and case["capacity"] >= case["fragments_needed"]
+    assert 0 < case["covered_pixels"] < 64 * 64
+    for part in ("fwd", "fwd_bwd"):
+        d = case[part]
+        assert len(d["times_s"]) == d["repeats"] == 1
+        assert d["min_s"] > 0 and d["median_s"] >= d["min_s"]
+        assert d["compile_s"] >= d["lower_s"] > 0
+        assert d["memory"]["total_bytes"] > 0
+        assert d["memory"]["total_bytes"] == (d["memory"]["temp"] + d["memory"]["argument"]
+                                              + d["memory"]["output"])
+        assert d["rss_peak_delta_bytes"] >= 0
+    if on_disk["llvmpipe"]["enabled"]:
+        assert case["llvmpipe"]["min_s"] > 0
+        assert set(case["ratio_vs_llvmpipe"]) == {"fwd", "fwd_bwd"}
+        # Same scene, same matrices, same lighting: the two renderers agree.
+        assert case["agreement_vs_llvmpipe"]["coverage_agreement"] > 0.99
+
+    names = {t["name"] for t in on_disk["targets"]}
+    assert {"hard_fwd_bwd_vs_llvmpipe", "soft_fwd_bwd_time", "soft_vs_pytorch3d_cpu",
+            "soft_peak_memory", "compile_time", "no_recompiles", "pose_fit_time"} <= names
+    for t in on_disk["targets"]:
+        assert t["passed"] in (True, False, None)
+    text = md.read_text()
+    assert "## Targets" in text and "## All cases" in text and "## What dominates" in text
+
+    # The markdown can be regenerated from the JSON alone.
+    md2 = tmp_path / "again.md"
+    bench.main(["--from-json", str(out), "--write-results", str(md2)], log=lambda *a: None)
+    assert md2.read_text() == text
+
+
+def test_skipped_cases_are_recorded(tmp_path):
+    results, out, _ = _main(tmp_path, "--max-slots", "1K", "--no-llvmpipe")
+    (case,) = json.loads(out.read_text())["cases"]
+    assert case["status"] == "skipped"
+    assert "--max-slots" in case["reason"] and case["slots_total"] > 1024
+    assert case["fragments_needed"] > 0
+    assert "fwd" not in case and "fwd_bwd" not in case
+
+
+def _soft_fwd_bwd_memory(faces: int, size: int, sigma: float):
+    params, faces_arr = bench.make_params(faces)
+    lights = bench.lights_rest_default()
+    eyes = bench.batch_eyes(1)
+    capacity, needed = bench.plan(params, faces_arr, eyes, size, "soft", sigma, lights)
+    settings = bench.make_settings("soft", sigma, capacity)
+    _, fwd_bwd = bench.make_functions(size, 1)
+    args = (params, bench.f32(eyes), faces_arr, lights, settings,
+            jnp.zeros((1, size, size, 3), bench.F32), jnp.zeros((1, size, size), bench.F32))
+    compiled, _ = bench.compile_fn(fwd_bwd, args)
+    return bench.memory_of(compiled)["total_bytes"], capacity, needed
+
+
+@pytest.mark.slow
+def test_soft_memory_scales_with_fragments_not_pixels_times_faces():
+    """Soft fwd+bwd memory at 128², fixed screen coverage, 5,120 → 81,920 faces.
+
+    The pixel-face product grows 16× (P fixed, F × 16), and a dense [P, F] float32 buffer would
+    be P·F·4 B = 5.4 GB at 81,920 faces. The renderer's memory should instead follow its
+    fragment slots: with σ = 1e-4 (a 1.9 px cut-off at 128²) the boxes of the 16× smaller
+    faces are dominated by the cut-off radius, so the slots grow only ~6× (needed) / 8×
+    (planned power-of-two capacity). Memory also has fixed parts (per-chunk scan
+    temporaries, O(P) accumulators), so it grows less than the slot count. Hence:
+    memory ratio ≤ capacity ratio (≤ 8, i.e. at most half the P·F growth), and the absolute
+    memory is far below one dense P×F buffer.
+    """
+    size = 128
+    m_small, cap_small, need_small = _soft_fwd_bwd_memory(5120, size, 1e-4)
+    m_large, cap_large, need_large = _soft_fwd_bwd_memory(81920, size, 1e-4)
+    pf_ratio = 81920 / 5120
+    cap_ratio = cap_large / cap_small
+    assert need_large / need_small < pf_ratio / 2  # the premise: slots grow sub-linearly in F
+    ratio = m_large / m_small
+    assert ratio <= cap_ratio, (ratio, cap_ratio, m_small, m_large)
+    assert ratio < pf_ratio / 2, (ratio, m_small, m_large)
+    dense_pf_bytes = size * size * 81920 * 4
+    assert m_large < dense_pf_bytes / 10, (m_large, dense_pf_bytes)
