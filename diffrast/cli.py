@@ -2,7 +2,11 @@
 
 * ``diffrast render SCENE.toml [-o OUT.png] [--mode hard|soft] [--shading flat|gouraud|phong]
   [--size WxH]``: render a scene file (see :mod:`diffrast.scene_file`) to a PNG.
-* ``diffrast demo [-o DIR]``: render the built-in default scene, hard and soft.
+* ``diffrast fit SCENE.toml --target IMG [--target IMG ...] --free pose,light,material
+  [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S] -o OUTDIR``: fit the free values
+  of a scene to target images (see :mod:`fitting.command`).
+* ``diffrast demo [-o DIR]``: recover a known pose, light and material of the built-in
+  object from a rendered target and write the fit outputs to ``./diffrast-demo``.
 * ``diffrast --version``.
 
 Return codes: 0 success, 1 an output file could not be written, 2 a usage error or an invalid
@@ -100,24 +104,18 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fit(args: argparse.Namespace) -> int:
+    """Fit a scene to target images (the logic lives in :mod:`fitting.command`)."""
+    from fitting.command import run_fit
+
+    return run_fit(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Render the default scene hard and soft into ``args.output``."""
-    folder = Path(args.output)
-    spec = sf.default_scene()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        scene_path = folder / "scene.toml"
-        sf.dump_scene_file(spec, scene_path)
-        for mode in ("hard", "soft"):
-            rgb, seconds = _render_spec(sf.with_overrides(spec, mode=mode))
-            path = folder / f"render_{mode}.png"
-            _save(path, rgb)
-            print(f"wrote {path} ({mode}; {seconds:.2f} s, compilation included)")
-    except OSError as e:
-        _error(f"cannot write to {folder}: {e.strerror or e}")
-        return 1
-    print(f"wrote {scene_path} (render it again with: {PROG} render {scene_path} -o out.png)")
-    return 0
+    """Recover pose, light and material of the built-in object (:mod:`fitting.demo`)."""
+    from fitting.command import run_demo
+
+    return run_demo(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -139,11 +137,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     render.set_defaults(func=cmd_render)
 
-    demo = sub.add_parser("demo", help="render the built-in default scene, hard and soft")
-    demo.add_argument(
-        "-o", "--output", metavar="DIR", default="diffrast-demo",
-        help="output folder (default: ./diffrast-demo)",
+    from fitting.command import add_demo_arguments, add_fit_arguments
+
+    fit = sub.add_parser("fit", help="fit free scene values to target images")
+    add_fit_arguments(fit)
+    fit.set_defaults(func=cmd_fit)
+
+    demo = sub.add_parser(
+        "demo", help="recover a known pose, light and material of the built-in object"
     )
+    add_demo_arguments(demo)
     demo.set_defaults(func=cmd_demo)
     return parser
 
@@ -156,7 +159,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        _error("a command is required (render, demo)")
+        _error("a command is required (render, fit, demo)")
         return 2
     return args.func(args)
 

@@ -1,6 +1,7 @@
 """The ``diffrast`` command line, run in-process through ``diffrast.cli.main`` (plus one
 subprocess check of ``python -m diffrast``)."""
 
+import json
 import os
 import pathlib
 import subprocess
@@ -142,16 +143,19 @@ def test_render_default_output_name(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_demo(tmp_path, capsys):
+    """The main job: fit pose, light and material back on the built-in object."""
     need_renderer()
     folder = tmp_path / "demo"
     assert cli.main(["demo", "-o", str(folder)]) == 0
     out = capsys.readouterr().out
-    names = sorted(p.name for p in folder.iterdir())
-    assert names == ["render_hard.png", "render_soft.png", "scene.toml"]
-    for name in names:
-        assert str(folder / name) in out
-    assert sf.load_scene_file(folder / "scene.toml") == sf.default_scene()
-    assert read_png(folder / "render_hard.png").shape[:2] == (256, 256)
+    names = {p.name for p in folder.iterdir()}
+    for name in ["result.json", "fitted.toml", "comparison.png", "loss.png", "progress.gif"]:
+        assert name in names
+    assert str(folder) in out
+    assert "recovered" in out
+    result = json.loads((folder / "result.json").read_text())
+    assert result
+    assert sf.load_scene_file(folder / "fitted.toml").mesh.builtin == "default"
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,223 @@
+"""The `diffrast fit` and `diffrast demo` commands (argument parsing lives in `diffrast.cli`).
+
+`diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
+--free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
+[--starts K] [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L]
+[--robust l2|huber|cauchy] -o OUTDIR`
+
+The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG, RGB or RGBA
+(alpha = mask, which adds silhouette residuals); with several targets, the k-th `--camera`
+file's `[camera]` table is the k-th target's camera (default: the scene's camera for all).
+`--mode auto` fits in soft mode when the pose or a camera is free (silhouettes need it), in
+the scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
+perturbations from `--seed`) under `jax.vmap` and keeps the best. Outputs: see
+`fitting.outputs`. Return codes: 0 success, 1 an output could not be written, 2 a usage error
+(invalid scene or camera file, unreadable target, a target whose size differs from its
+camera, an unknown free parameter).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from diffrast import scene_file as sf
+
+__all__ = ["add_fit_arguments", "add_demo_arguments", "run_fit", "run_demo"]
+
+PROG = "diffrast"
+
+
+class UsageError(Exception):
+    """A problem with the command's inputs (exit code 2)."""
+
+
+def _error(message: str) -> None:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+
+
+def add_fit_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `diffrast fit` (see the module docstring)."""
+    from .solvers import SOLVERS
+
+    p.add_argument("scene", metavar="SCENE.toml", help="scene file: the initial guess")
+    p.add_argument("--target", action="append", required=True, metavar="IMG",
+                   help="target image (PNG/JPEG, RGB or RGBA = with mask); repeat for views")
+    p.add_argument("--camera", action="append", default=[], metavar="CAMERA.toml",
+                   help="camera of the k-th target: a TOML file with a [camera] table")
+    p.add_argument("--free", required=True, metavar="NAMES",
+                   help="free parameters: groups pose, camera, light, material, colors or "
+                        "names such as light[1].position, material.ks, camera.eye")
+    p.add_argument("--solver", choices=SOLVERS, default="lm", help="default: lm")
+    p.add_argument("--steps", type=int, default=50, metavar="N", help="max steps (50)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
+    p.add_argument("--starts", type=int, default=1, metavar="K",
+                   help="multi-start: K initial guesses in one vmap (1)")
+    p.add_argument("--mode", choices=("auto", "hard", "soft"), default="auto",
+                   help="render mode while fitting (auto: soft when pose/camera is free)")
+    p.add_argument("--sigma", type=float, metavar="S", help="soft σ (default: the scene's)")
+    p.add_argument("--gamma", type=float, metavar="G", help="soft γ (default: the scene's)")
+    p.add_argument("--pyramid", type=int, default=1, metavar="L",
+                   help="Gaussian pyramid levels of the colour residuals (1)")
+    p.add_argument("--robust", choices=("l2", "huber", "cauchy"), default="l2",
+                   help="residual loss (l2)")
+    p.add_argument("--learning-rate", type=float, default=0.02, metavar="LR",
+                   help="adam's learning rate (0.02)")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `diffrast demo`."""
+    p.add_argument("-o", "--output", metavar="DIR", default="diffrast-demo",
+                   help="output folder (default: ./diffrast-demo)")
+    p.add_argument("--steps", type=int, default=30, metavar="N", help="max LM steps (30)")
+    p.add_argument("--size", type=int, default=64, metavar="PX",
+                   help="image width and height in pixels (64)")
+
+
+def _camera_file(path: str) -> sf.CameraSpec:
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UsageError(f"{path}: camera file not found") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise UsageError(f"{path}: cannot read camera file: {e}") from None
+    if "camera" not in data:
+        raise UsageError(f"{path}: no [camera] table")
+    try:
+        return sf.parse_scene({"mesh": {"builtin": "cube"}, "camera": data["camera"]}).camera
+    except sf.SceneFileError as e:
+        raise UsageError(f"{path}: {e}") from None
+
+
+def _load_target(path: str):
+    import diffrast as dr
+
+    try:
+        return dr.load_image(path)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{path}: cannot read target image: {e}") from None
+
+
+def _inputs(args):
+    """Validated `(spec, cameras, targets)`; raises UsageError / SceneFileError."""
+    if args.steps < 1:
+        raise UsageError(f"--steps must be >= 1, got {args.steps}")
+    if args.starts < 1:
+        raise UsageError(f"--starts must be >= 1, got {args.starts}")
+    if args.pyramid < 1:
+        raise UsageError(f"--pyramid must be >= 1, got {args.pyramid}")
+    for name in ("sigma", "gamma"):
+        v = getattr(args, name)
+        if v is not None and not v > 0:
+            raise UsageError(f"--{name} must be > 0, got {v}")
+    spec = sf.load_scene_file(args.scene)
+    if args.camera and len(args.camera) != len(args.target):
+        raise UsageError(f"give one --camera per --target ({len(args.target)} targets, "
+                         f"{len(args.camera)} cameras), or none")
+    cameras = [_camera_file(c) for c in args.camera] or [spec.camera] * len(args.target)
+    targets = []
+    for k, (path, cam) in enumerate(zip(args.target, cameras)):
+        image = _load_target(path)
+        h, w = image.shape[:2]
+        if (w, h) != (cam.width, cam.height):
+            source = args.camera[k] if args.camera else args.scene
+            raise UsageError(f"{path}: target image is {w}x{h} but its camera ({source}) "
+                             f"renders {cam.width}x{cam.height}; the sizes must match")
+        targets.append(image)
+    return spec, cameras, targets
+
+
+def _summary(result) -> str:
+    values, initial, se = result.values(), result.initial_values(), result.stderr()
+    width = max(len(k) for k in values)
+    lines = [f"{'parameter':<{width}}  {'initial':>11}  {'fitted':>12}  {'std err':>9}"]
+    for k, v in values.items():
+        s = se.get(k, float("nan"))
+        lines.append(f"{k:<{width}}  {initial[k]:>11.5g}  {v:>12.6g}  {s:>9.2e}")
+    return "\n".join(lines)
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    """`diffrast fit` (see the module docstring); returns the exit code."""
+    start = time.perf_counter()
+    try:
+        spec, cameras, targets = _inputs(args)
+    except UsageError as e:
+        _error(str(e))
+        return 2
+    except sf.SceneFileError as e:
+        _error(str(e))
+        return 2
+    from .base import SceneBase, settings_from_spec
+    from .fitter import fit
+    from .objective import Objective
+    from .outputs import write_outputs
+    from .space import ParamSpace
+
+    try:
+        base = SceneBase.from_spec(spec, cameras)
+        space = ParamSpace.create(base, args.free)
+    except sf.SceneFileError as e:
+        _error(f"{args.scene}: {e}")
+        return 2
+    except ValueError as e:
+        _error(str(e))
+        return 2
+    geometric = any(n.startswith(("pose", "camera")) for n in space.names)
+    mode = args.mode if args.mode != "auto" else ("soft" if geometric else spec.render.mode)
+    if mode == "hard" and geometric:
+        print(f"{PROG}: note: hard mode gives no silhouette gradients for pose/camera",
+              file=sys.stderr)
+    render = dataclasses.replace(spec.render, mode=mode,
+                                 sigma=args.sigma or spec.render.sigma,
+                                 gamma=args.gamma or spec.render.gamma)
+    settings = settings_from_spec(dataclasses.replace(spec, render=render))
+    objective = Objective.create(space, targets, settings, pyramid_levels=args.pyramid,
+                                 robust=args.robust)
+    print(f"fitting {space.size} parameters ({', '.join(space.names)}) to "
+          f"{len(targets)} target(s) with {args.solver}, {mode} mode")
+    result = fit(objective, solver=args.solver, steps=args.steps, seed=args.seed,
+                 starts=args.starts if args.starts > 1 else None,
+                 learning_rate=args.learning_rate)
+    out = Path(args.output)
+    try:
+        write_outputs(out, result, spec, targets, cameras=cameras, target_files=args.target,
+                      extra={"seed": args.seed, "mode": mode,
+                             "command_wall_time_s": time.perf_counter() - start})
+    except OSError as e:
+        _error(f"cannot write to {out}: {e.strerror or e}")
+        return 1
+    print(_summary(result))
+    print(f"{result.steps} steps ({result.stopped}), loss {result.initial_loss:.4g} -> "
+          f"{result.loss:.4g}, {result.seconds:.1f} s")
+    print(f"wrote {out}/ (result.json, fitted.toml, comparison.png, loss.png, progress.gif)")
+    return 0
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """`diffrast demo`: fit pose, light and material of the built-in object back."""
+    start = time.perf_counter()
+    if args.steps < 1 or not 8 <= args.size <= 1024:
+        _error(f"--steps must be >= 1 and --size in [8, 1024], got {args.steps}, {args.size}")
+        return 2
+    from .demo import run_demo as demo
+
+    folder = Path(args.output)
+    print(f"diffrast demo: recovering pose, light and material of the built-in object "
+          f"({args.size}x{args.size}, soft mode, Levenberg-Marquardt)")
+    try:
+        result, table, _ = demo(folder, size=args.size, steps=args.steps)
+    except OSError as e:
+        _error(f"cannot write to {folder}: {e.strerror or e}")
+        return 1
+    print(table)
+    print(f"{result.steps} steps ({result.stopped}), loss {result.initial_loss:.4g} -> "
+          f"{result.loss:.3g}; total {time.perf_counter() - start:.1f} s")
+    print(f"outputs in {folder}/: result.json, fitted.toml, comparison.png, loss.png, "
+          f"progress.gif, target.png, initial.toml")
+    return 0

@@ -1,0 +1,250 @@
+"""`fit`: one call from an `Objective` to fitted values with standard errors.
+
+    result = fit(objective, solver="lm", steps=40)
+    result.values()          # {"transform.translation[0]": ..., "material.ks": ...}
+    result.stderr()          # the same labels, standard errors in user units
+
+Stages: `schedule=[(sigma, gamma, steps), ...]` anneals the soft renderer coarse to fine
+(σ, γ are array leaves: no recompilation between stages); without a schedule one stage uses
+the objective's own σ, γ for `steps` steps. Multi-start: `starts` (`[B n]` initial `y`s, or
+an int `B` for random starts `y0 + spread·N(0, 1)` from `seed`) are run together under
+`jax.vmap` for `start_steps` steps, and the best one continues. The fragment capacity is
+grown (never shrunk) to what the schedule's largest σ needs at the start; an overflow during
+the fit re-plans it (with `margin`) where it happened and resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import driver
+from .objective import Objective, residual_fn
+from .solvers import is_least_squares, make_solver
+from .uncertainty import Uncertainty, from_jacobian, jacobian, user_jacobian
+
+__all__ = ["FitResult", "fit", "evaluate", "render_views", "synthesize"]
+
+
+@eqx.filter_jit
+def _evaluate(y, objective):
+    return residual_fn(y, objective)
+
+
+def evaluate(objective: Objective, y):
+    """`(r, aux)` at `y` (jitted once per objective structure)."""
+    return _evaluate(jnp.asarray(y, objective.space.dtype), objective)
+
+
+def render_views(objective: Objective, y) -> list[np.ndarray]:
+    """The renders at `y` as RGBA images `[H W 4]` (alpha = coverage), one per view: with
+    the objective's own settings, so they are exact synthetic targets for it."""
+    _, aux = evaluate(objective, y)
+    return [np.concatenate([np.asarray(rgb), np.asarray(a)[..., None]], axis=-1)
+            for rgb, a in zip(aux.rgb, aux.alpha)]
+
+
+def synthesize(objective: Objective, solver, y) -> list[np.ndarray]:
+    """Exact synthetic targets at `y`: the renders (RGBA `[H W 4]`, one per view) with the
+    objective's own settings, taken from one throwaway step of `solver` (a name or an
+    optimistix solver). Same images as `render_views`, but without compiling a separate
+    render: the step a fit needs anyway is compiled here and reused by `fit` (the targets'
+    values do not change the compiled code)."""
+    _, solver_obj = _solver(solver, 1e-6, 1e-8, 0.02)
+    aux = driver.compile_step(objective, solver_obj, y)
+    return [np.concatenate([np.asarray(rgb), np.asarray(a)[..., None]], axis=-1)
+            for rgb, a in zip(aux.rgb, aux.alpha)]
+
+
+@dataclasses.dataclass
+class FitResult:
+    """Outcome of `fit`.
+
+    `y0`, `y` initial and fitted unconstrained vectors; `initial_loss`, `loss`; `losses`
+    every step's loss over all stages (`stage_ends`: step counts where stages ended);
+    `frames` uint8 renders of view 0 during the fit; `renders`/`initial_renders` RGB images
+    per view at `y`/`y0`; `steps`, `stopped`, `result`, `solver`, `seconds`;
+    `uncertainty` (`fitting.Uncertainty`, or None); `start_losses` the multi-start losses.
+    """
+
+    objective: Objective
+    solver: str
+    y0: np.ndarray
+    y: np.ndarray
+    initial_loss: float
+    loss: float
+    losses: list
+    stage_ends: list
+    frames: list
+    renders: list
+    initial_renders: list
+    steps: int
+    stopped: str
+    result: str
+    seconds: float
+    uncertainty: Uncertainty | None = None
+    start_losses: np.ndarray | None = None
+
+    @property
+    def space(self):
+        return self.objective.space
+
+    def values(self, y=None) -> dict[str, float]:
+        """`{label: value}` in user units at `y` (default: the fitted point)."""
+        vec = np.asarray(self.space.user_vector(jnp.asarray(self.y if y is None else y)))
+        return dict(zip(self.space.labels, vec.tolist()))
+
+    def initial_values(self) -> dict[str, float]:
+        return self.values(self.y0)
+
+    def stderr(self) -> dict[str, float]:
+        """`{label: standard error}` (empty when no uncertainty was computed)."""
+        if self.uncertainty is None:
+            return {}
+        return dict(zip(self.uncertainty.labels, self.uncertainty.stderr.tolist()))
+
+
+def _warm(state, space) -> None:
+    driver.compile_jacobian(state)
+    user_jacobian(space, space.y0())
+
+
+def _solver(solver, rtol, atol, learning_rate):
+    if isinstance(solver, str):
+        return solver, make_solver(solver, rtol=rtol, atol=atol, learning_rate=learning_rate)
+    is_least_squares(solver)  # type check
+    return type(solver).__name__, solver
+
+
+def _starts(starts, y0: np.ndarray, spread, seed: int) -> np.ndarray | None:
+    if starts is None:
+        return None
+    if isinstance(starts, int) and not isinstance(starts, bool):
+        if starts < 1:
+            raise ValueError(f"fit(starts=...) must be >= 1; got {starts}")
+        rng = np.random.default_rng(seed)
+        spread = np.broadcast_to(np.asarray(spread, np.float64), y0.shape)
+        ys = y0 + spread * rng.standard_normal((starts, y0.size))
+        ys[0] = y0
+        return ys
+    ys = np.asarray(starts, np.float64)
+    if ys.ndim != 2 or ys.shape[1] != y0.size:
+        raise ValueError(f"fit(starts=...) must be an int or an array (B, {y0.size}); got "
+                         f"shape {ys.shape}")
+    return ys
+
+
+def _schedule(schedule, objective: Objective, steps: int) -> list[tuple[float, float, int]]:
+    if schedule is None:
+        return [(float(objective.settings.sigma), float(objective.settings.gamma), steps)]
+    stages = []
+    for i, stage in enumerate(schedule):
+        try:
+            sigma, gamma, n = stage
+        except (TypeError, ValueError):
+            raise ValueError(f"fit(schedule[{i}]) must be (sigma, gamma, steps); got "
+                             f"{stage!r}") from None
+        if not (float(sigma) > 0 and float(gamma) > 0 and int(n) >= 1):
+            raise ValueError(f"fit(schedule[{i}]): need sigma > 0, gamma > 0, steps >= 1; got "
+                             f"{stage!r}")
+        stages.append((float(sigma), float(gamma), int(n)))
+    if not stages:
+        raise ValueError("fit(schedule=...) must have at least one stage")
+    return stages
+
+
+def fit(objective: Objective, *, solver="lm", steps: int = 50,
+        schedule: Sequence | None = None, y0=None, starts=None, start_steps: int = 10,
+        spread=0.1, seed: int = 0, patience: int = 10, min_improvement: float = 1e-5,
+        loss_rtol: float = 0.0, frame_every: int = 1, progress: bool | None = None, uncertainty: bool = True,
+        rtol: float = 1e-6, atol: float = 1e-8, learning_rate: float = 0.02,
+        margin: float = 1.25, callback=None) -> FitResult:
+    """Fit the objective's free parameters (see the module docstring).
+
+    `solver` is a name (`lm`, `gn`, `dogleg`, `bfgs`, `adam`; `rtol`, `atol`,
+    `learning_rate` configure it) or an optimistix solver. `patience`/`min_improvement`
+    stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
+    the stage's first loss. `callback(step, y, loss, aux)` runs after every step.
+    """
+    start = time.perf_counter()
+    name, solver_obj = _solver(solver, rtol, atol, learning_rate)
+    space = objective.space
+    y_init = np.asarray(space.y0() if y0 is None else y0, np.float64)
+    if y_init.shape != (space.size,):
+        raise ValueError(f"fit(y0=...) must have shape ({space.size},); got {y_init.shape}")
+    stages = _schedule(schedule, objective, steps)
+    y = y_init
+    start_losses = None
+    ys = _starts(starts, y_init, spread, seed)
+    # Enough fragment slots for the largest σ of the schedule (only grows: no recompilation
+    # when the objective's own capacity suffices).
+    sigma_max, gamma_max, _ = max(stages)
+    obj = objective.with_soft(sigma_max, gamma_max).replan(
+        y_init if ys is None else ys, margin, grow_only=True)
+    if ys is not None:
+        sigma, gamma, _ = stages[0]
+        obj = obj.with_soft(sigma, gamma)
+        for _ in range(3):
+            batch = driver.run_batch(obj, solver_obj, ys, max_steps=start_steps,
+                                     progress=progress)
+            if batch.stopped != "overflow":
+                break
+            obj = obj.replan(np.concatenate([ys, batch.overflow_y]), 2 * margin)
+        start_losses = np.asarray(batch.loss)
+        y = np.asarray(batch.y[int(np.nanargmin(start_losses))])
+    losses, frames, stage_ends = [], [], []
+    initial_aux, last = None, None
+    background = []
+
+    def warm_jacobian(state):
+        # Compile the Jacobian materialisation (for the standard errors) while the first
+        # step compiles: XLA compiles in parallel threads.
+        if uncertainty and not background:
+            background.append(driver.in_background(_warm, state, space))
+    total_steps, stopped, result = 0, "max_steps", "successful"
+    for sigma, gamma, n in stages:
+        obj = obj.with_soft(sigma, gamma)
+        remaining = n
+        while remaining > 0:
+            run = driver.run(obj, solver_obj, y, max_steps=remaining, patience=patience,
+                             min_improvement=min_improvement, loss_rtol=loss_rtol,
+                             frame_every=frame_every,
+                             progress=progress, desc=f"fit σ={sigma:.2g}",
+                             callback=callback, on_init=warm_jacobian)
+            if run.losses:
+                initial_aux = run.initial_aux if initial_aux is None else initial_aux
+                losses += run.losses
+                frames += run.frames
+                y, last = run.y, run
+            total_steps += run.steps - (run.stopped == "overflow")
+            remaining -= max(run.steps - (run.stopped == "overflow"), 0)
+            if run.stopped != "overflow":
+                stopped, result = run.stopped, run.result
+                break
+            obj = obj.replan(np.stack([np.asarray(y), run.overflow_y]), 2 * margin)
+        stage_ends.append(len(losses))
+    if last is None:
+        raise RuntimeError("fit: no step could be taken (fragment capacity kept overflowing)")
+    if ys is not None or initial_aux is None:
+        _, initial_aux = evaluate(obj, y_init)
+    for thread in background:
+        thread.join()
+    unc = None
+    if uncertainty:
+        rJ = driver.final_jacobian(last)
+        r, J = rJ if rJ is not None else jacobian(obj, y)
+        unc = from_jacobian(space, y, r, J, obj.effective_count())
+    to_np = lambda aux: [np.asarray(jax.device_get(x)) for x in aux.rgb]  # noqa: E731
+    return FitResult(objective=obj, solver=name, y0=y_init, y=np.asarray(y, np.float64),
+                     initial_loss=float(initial_aux.loss), loss=float(last.loss),
+                     losses=losses, stage_ends=stage_ends, frames=frames,
+                     renders=to_np(last.aux), initial_renders=to_np(initial_aux),
+                     steps=total_steps, stopped=stopped, result=result,
+                     seconds=time.perf_counter() - start, uncertainty=unc,
+                     start_losses=start_losses)

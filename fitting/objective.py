@@ -1,0 +1,337 @@
+"""`Objective`: parameters + target images + render settings + loss → residuals of `y`.
+
+    objective = Objective.create(space, [target_rgba, ...], settings)
+    r, aux = residual_fn(y, objective)       # [m] residuals (least squares)
+    loss, aux = scalar_fn(y, objective)      # ½‖r‖² (minimisers)
+
+`lsq_fn` is `residual_fn` with a custom JVP that forms the Jacobian once per evaluation (what
+the Gauss–Newton family of solvers is given, see its docstring).
+
+`residual_fn` and `scalar_fn` are module-level functions of `(y, objective)` (optimistix's
+`fn(y, args)`), so the objective (targets, σ, γ, weights, base values) is an *argument*:
+changing σ/γ for annealing or swapping targets never recompiles. Per view the residuals are
+
+    robust( rgb_weight · pyramid(mask ⊙ (rgb − target)) ,  silhouette_weight · (alpha − mask) )
+
+concatenated over views, where `rgb` is the render faded to the background where its coverage
+is low: `f·rgb + (1 − f)·background`, `f = min(alpha/0.5, 1)`. That is the render itself in
+hard mode and inside the object (SoftRas' alpha is at least 3/4 there, even at internal edges);
+outside the silhouette it keeps colours continuous: the soft blend's own colour jumps to the
+background when a pixel's last, nearly transparent candidate leaves the cut-off radius,
+because the background's softmax weight `exp((ε − z_max)/γ)` vanishes for small γ. The silhouette block exists only for
+targets with a mask (the alpha channel of an RGBA target) when `silhouette_weight > 0`. `aux` (`Aux`) carries the loss, the
+renders of every view, and the fragment-overflow flag.
+
+Fragment capacity: `create` plans it at the initial scenes with `margin` (outside any
+transformation) and renders with `on_overflow="flag"`; drivers check `aux.overflow` and call
+`objective.replan(y)` (see `fitting.driver`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+import diffrast as dr
+
+from . import losses
+from .space import ParamSpace
+
+__all__ = ["Target", "LossConfig", "Aux", "Objective", "residual_fn", "lsq_fn", "scalar_fn",
+           "trace_count"]
+
+_TRACES = {"residual_fn": 0}
+_FADE_ALPHA = 0.5
+
+
+def trace_count() -> int:
+    """How many times `residual_fn` has been traced (Python-executed) in this process.
+
+    Each new compilation traces it; a fit loop that does not recompile leaves it unchanged.
+    """
+    return _TRACES["residual_fn"]
+
+
+class Target(eqx.Module):
+    """One target image: `rgb` `[H W 3]` and an optional `mask` `[H W]` in [0, 1]."""
+
+    rgb: Float[Array, "H W 3"]
+    mask: Float[Array, "H W"] | None
+
+    def __init__(self, image, mask=None, *, dtype=None):
+        image = jnp.asarray(image)
+        dtype = dtype or (image.dtype if jnp.issubdtype(image.dtype, jnp.floating)
+                          else jnp.float32)
+        image = image.astype(dtype)
+        if image.ndim != 3 or image.shape[-1] not in (3, 4):
+            raise ValueError(f"Target(image=...) must have shape (H, W, 3) or (H, W, 4); got "
+                             f"{image.shape}")
+        if image.shape[-1] == 4:
+            if mask is not None:
+                raise ValueError("Target: give the mask either as the alpha channel or as "
+                                 "mask=..., not both")
+            image, mask = image[..., :3], image[..., 3]
+        if mask is not None:
+            mask = jnp.asarray(mask, dtype)
+            if mask.shape != image.shape[:2]:
+                raise ValueError(f"Target(mask=...) must have shape {image.shape[:2]}; got "
+                                 f"{mask.shape}")
+        self.rgb = image
+        self.mask = mask
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """`(width, height)`."""
+        return self.rgb.shape[1], self.rgb.shape[0]
+
+
+class LossConfig(eqx.Module):
+    """Weights (array leaves) and the static shape of the loss (see the module docstring).
+
+    The default `silhouette_weight` is 0.1: the colour residuals already carry the silhouette
+    where the background differs from the object, and the coverage residuals are the most
+    nonlinear part of the problem (they change only within a pixel or two of the edges), so
+    a full weight makes Gauss–Newton models poor far from the optimum (2–3x more steps, and
+    more local minima, on the demo). Raise it for targets whose colour says little (a
+    uniformly coloured object on a similar background).
+    """
+
+    rgb_weight: Float[Array, ""]
+    silhouette_weight: Float[Array, ""]
+    robust_scale: Float[Array, ""]
+    silhouette: bool = eqx.field(static=True)
+    pyramid_levels: int = eqx.field(static=True)
+    robust: str = eqx.field(static=True)
+
+    def __init__(self, rgb_weight=1.0, silhouette_weight=0.1, *, pyramid_levels: int = 1,
+                 robust: str = "l2", robust_scale=0.1, dtype=jnp.float32):
+        if robust not in losses.ROBUST_KINDS:
+            raise ValueError(f"LossConfig(robust=...) must be one of {losses.ROBUST_KINDS}; "
+                             f"got {robust!r}")
+        if not isinstance(pyramid_levels, int) or pyramid_levels < 1:
+            raise ValueError(f"LossConfig(pyramid_levels=...) must be a positive int; got "
+                             f"{pyramid_levels!r}")
+        for name, v in (("rgb_weight", rgb_weight), ("silhouette_weight", silhouette_weight)):
+            if not float(v) >= 0:
+                raise ValueError(f"LossConfig({name}=...) must be >= 0; got {v!r}")
+        if not float(robust_scale) > 0:
+            raise ValueError(f"LossConfig(robust_scale=...) must be > 0; got {robust_scale!r}")
+        self.rgb_weight = jnp.asarray(rgb_weight, dtype)
+        self.silhouette_weight = jnp.asarray(silhouette_weight, dtype)
+        self.robust_scale = jnp.asarray(robust_scale, dtype)
+        self.silhouette = float(silhouette_weight) > 0
+        self.pyramid_levels = pyramid_levels
+        self.robust = robust
+
+
+class Aux(eqx.Module):
+    """Side outputs of `residual_fn`: `loss` ½‖r‖², `rgb`/`alpha` per view, `overflow`
+    (some view needed more fragment slots than planned), `needed` (max slots asked for)."""
+
+    loss: Float[Array, ""]
+    rgb: tuple
+    alpha: tuple
+    overflow: Bool[Array, ""]
+    needed: Float[Array, ""]
+
+
+def _strong(settings: dr.RenderSettings, dtype) -> dr.RenderSettings:
+    """Settings with every float leaf a strongly typed `dtype` array (no weak types, so
+    replacing σ/γ later never changes the compiled signature)."""
+    return dataclasses.replace(
+        settings, sigma=jnp.asarray(settings.sigma, dtype),
+        gamma=jnp.asarray(settings.gamma, dtype), eps=jnp.asarray(settings.eps, dtype),
+        background=jnp.asarray(settings.background, dtype),
+        background_depth=jnp.asarray(settings.background_depth, dtype))
+
+
+@eqx.filter_jit
+def _bind(space: ParamSpace, y):
+    return space.bind(y)
+
+
+def _prepare_targets(space: ParamSpace, targets: Sequence) -> list[Target]:
+    """`Target`s in the space's dtype, one per view, with matching sizes."""
+    dtype = space.dtype
+    targets = [t if isinstance(t, Target) else Target(t, dtype=dtype) for t in targets]
+    views = space.base.views
+    if len(targets) != len(views):
+        raise ValueError(f"Objective: {len(targets)} target(s) for {len(views)} view(s); give "
+                         f"one target per view")
+    for k, (t, v) in enumerate(zip(targets, views)):
+        if t.size != (v.width, v.height):
+            raise ValueError(f"Objective: targets[{k}] is {t.size[0]}x{t.size[1]} but view {k} "
+                             f"renders {v.width}x{v.height}")
+    return [Target(t.rgb.astype(dtype), None if t.mask is None else t.mask.astype(dtype))
+            for t in targets]
+
+
+class Objective(eqx.Module):
+    """Fields: `space` (`ParamSpace`), `targets` (tuple of `Target`, one per view),
+    `settings` (`diffrast.RenderSettings` with a planned capacity), `loss` (`LossConfig`)."""
+
+    space: ParamSpace
+    targets: tuple
+    settings: dr.RenderSettings
+    loss: LossConfig
+
+    def __init__(self, space, targets, settings, loss):
+        self.space, self.targets, self.settings, self.loss = space, tuple(targets), settings, loss
+
+    @classmethod
+    def create(cls, space: ParamSpace, targets: Sequence | None = None,
+               settings: dr.RenderSettings | None = None, *, margin: float = 1.25, y=None,
+               **loss_options) -> Objective:
+        """Check targets against the views, plan the fragment capacity at `y` (default y0).
+
+        `targets`: one per view, each a `Target` or an image `[H W 3|4]` (alpha = mask);
+        None: black RGBA placeholders (to synthesise targets with `fitting.render_views`,
+        then `with_targets`).
+        `loss_options` go to `LossConfig` (rgb_weight, silhouette_weight, pyramid_levels,
+        robust, robust_scale).
+        """
+        if not isinstance(space, ParamSpace):
+            raise TypeError(f"Objective.create(space=...) must be a ParamSpace; got "
+                            f"{type(space).__name__}")
+        dtype = space.dtype
+        if targets is None:
+            targets = [jnp.zeros((v.height, v.width, 4), dtype) for v in space.base.views]
+        targets = _prepare_targets(space, targets)
+        settings = dr.RenderSettings() if settings is None else settings
+        settings = _strong(dataclasses.replace(settings, on_overflow="flag"), dtype)
+        loss = LossConfig(dtype=dtype, **loss_options)
+        obj = cls(space, targets, settings, loss)
+        return obj.replan(space.y0() if y is None else y, margin=margin)
+
+    def replan(self, ys, margin: float = 1.25, *, grow_only: bool = False) -> Objective:
+        """This objective with a capacity planned at `ys` (`[n]` or a batch `[B n]`): the
+        max over views and batch items of `plan_capacity(scene, settings, margin)`. With
+        `grow_only`, a capacity that is already large enough is kept (no recompilation)."""
+        ys = np.atleast_2d(np.asarray(ys))
+        capacity = self.settings.capacity if grow_only and self.settings.capacity else 0
+        for y in ys:
+            for scene in _bind(self.space, jnp.asarray(y, self.space.dtype)):
+                capacity = max(capacity, dr.plan_capacity(scene, self.settings, margin=margin))
+        settings = dataclasses.replace(self.settings, capacity=capacity)
+        return Objective(self.space, self.targets, settings, self.loss)
+
+    def with_soft(self, sigma, gamma) -> Objective:
+        """σ and γ replaced (same dtype, same static shape: no recompilation)."""
+        dtype = self.settings.sigma.dtype
+        return eqx.tree_at(lambda o: (o.settings.sigma, o.settings.gamma), self,
+                           (jnp.asarray(sigma, dtype), jnp.asarray(gamma, dtype)))
+
+    def with_targets(self, targets: Sequence) -> Objective:
+        """Same objective, other target images (same shapes and masks-or-not)."""
+        targets = _prepare_targets(self.space, targets)
+        for k, (new, old) in enumerate(zip(targets, self.targets)):
+            if (new.mask is None) != (old.mask is None):
+                raise ValueError(f"Objective.with_targets: targets[{k}] must "
+                                 f"{'have' if old.mask is not None else 'not have'} a mask, "
+                                 f"like the target it replaces")
+        return Objective(self.space, targets, self.settings, self.loss)
+
+    @property
+    def capacity(self) -> int:
+        return self.settings.capacity
+
+    @property
+    def num_residuals(self) -> int:
+        """m, the length of the residual vector (static)."""
+        m = 0
+        for t in self.targets:
+            h, w = t.rgb.shape[:2]
+            for k in range(self.loss.pyramid_levels):
+                m += 3 * (-(-h // 2**k)) * (-(-w // 2**k))
+            if t.mask is not None and self.loss.silhouette:
+                m += h * w
+        return m
+
+    def effective_count(self) -> float:
+        """Residuals that carry information: masked-out RGB residuals are not counted
+        (used for the degrees of freedom of the standard errors)."""
+        m = 0.0
+        for t in self.targets:
+            h, w = t.rgb.shape[:2]
+            if t.mask is None:
+                m += 3 * h * w
+            else:
+                m += 3 * float(jnp.sum(t.mask > 0))
+                if self.loss.silhouette:
+                    m += h * w
+        return m
+
+
+def residual_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux]:
+    """The residual vector `[m]` at `y` and `Aux` (see the module docstring)."""
+    _TRACES["residual_fn"] += 1
+    cfg = objective.loss
+    parts, rgbs, alphas, overflow, needed = [], [], [], [], []
+    background = objective.settings.background
+    for scene, target in zip(objective.space.bind(y), objective.targets):
+        out = dr.render(scene, objective.settings)
+        # Fade to the background where the coverage is below 1/2 (a no-op in hard mode and
+        # inside the object, where SoftRas' alpha is >= 3/4 even at internal edges): the soft
+        # blend's own colour jumps where a pixel's last, nearly transparent candidate leaves
+        # the cut-off (its background weight exp((ε − z_max)/γ) vanishes for small γ).
+        fade = jnp.clip(out.alpha[..., None] / _FADE_ALPHA, 0, 1)
+        rgb = fade * out.rgb + (1 - fade) * background
+        diff = rgb - target.rgb
+        if target.mask is not None:
+            diff = diff * target.mask[..., None]
+        if cfg.pyramid_levels > 1:
+            rgb_r = losses.pyramid_residuals(diff, cfg.pyramid_levels)
+        else:
+            rgb_r = diff.ravel()
+        parts.append(cfg.rgb_weight * rgb_r)
+        if target.mask is not None and cfg.silhouette:
+            parts.append(cfg.silhouette_weight
+                         * losses.silhouette_residuals(out.alpha, target.mask))
+        rgbs.append(rgb)
+        alphas.append(out.alpha)
+        overflow.append(out.overflow)
+        needed.append(out.fragments_needed)
+    r = losses.robust_residuals(jnp.concatenate(parts), cfg.robust, cfg.robust_scale)
+    aux = Aux(loss=losses.sum_of_squares(r), rgb=tuple(rgbs), alpha=tuple(alphas),
+              overflow=jnp.any(jnp.stack(overflow)), needed=jnp.max(jnp.stack(needed)))
+    return r, aux
+
+
+@eqx.filter_custom_jvp
+def lsq_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux]:
+    """`residual_fn` for the least-squares solvers: same values, but its JVP computes the
+    whole Jacobian `J` (`[m n]`, forward mode) from the primal alone and returns `J @ ẏ`.
+
+    optimistix linearises the residuals once per step and then applies the linearisation
+    to `n` basis vectors (to materialise `J` for its QR) and to a few more vectors (the
+    trust region's predicted reduction). With this rule the linearisation is a plain matrix
+    product, so each step renders the `n` tangents exactly once, and the compiled step holds
+    one forward-mode render instead of several copies of it.
+    """
+    return residual_fn(y, objective)
+
+
+@lsq_fn.def_jvp
+def _lsq_fn_jvp(primals, tangents):
+    y, objective = primals
+    ty, _ = tangents
+
+    def f(y):
+        r, aux = residual_fn(y, objective)
+        return r, (r, aux)
+
+    J, (r, aux) = jax.jacfwd(f, has_aux=True)(y)
+    t_r = jnp.zeros_like(r) if ty is None else J @ ty
+    return (r, aux), (t_r, jax.tree_util.tree_map(lambda _: None, aux))
+
+
+def scalar_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux]:
+    """`½‖r‖²` at `y` (the minimisers' objective) and the same `Aux` as `residual_fn`."""
+    r, aux = residual_fn(y, objective)
+    return aux.loss, aux

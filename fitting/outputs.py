@@ -1,0 +1,164 @@
+"""The output folder of a fit (`diffrast fit` and `diffrast demo`).
+
+`write_outputs(folder, result, spec, targets, ...)` writes
+
+* `result.json` — solver, iterations, why it stopped, final and initial loss, loss history,
+  wall time, every free value (initial, fitted, standard error; `null` when unidentifiable)
+  under scene-schema names, the fitted scene (`fitted`, the scene-file dict), the fitted
+  cameras of every view, and the names of the files below;
+* `fitted.toml` — the scene with the fitted values (renderable by `diffrast render`; with
+  free per-vertex colours the mesh is written to `fitted_mesh.ply` and referenced). Not
+  written when the space has custom parameters applied by a hook (they are not in the
+  scene schema; `result.json` still lists them);
+* `comparison.png` (target | initial | fitted | |difference|, one row per view),
+  `loss.png` (loss curve), `progress.gif` (renders of view 0 during the fit),
+  `fitted_view{k}.png` and `initial_view{k}.png`.
+
+All writers are atomic (`diffrast.save_image`, `save_gif`, `dump_scene_file`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+import diffrast as dr
+from diffrast import scene_file as sf
+
+from . import images
+from .fitter import FitResult
+from .spec_out import fitted_mesh, fitted_spec, view_specs
+
+__all__ = ["parameter_table", "write_outputs", "write_json"]
+
+_UNITS = {"translation": "world units", "rotation_vector_deg": "degrees (axis·angle)",
+          "position": "world units", "direction": "unit vector", "intensity": "",
+          "eye": "world units", "target": "world units", "color": "RGB in [0, 1]",
+          "colors": "RGB in [0, 1]"}
+
+
+def _group(label: str) -> tuple[str, int | None]:
+    """`'light[1].position[2]'` → `('light[1].position', 2)`; scalars → `(label, None)`."""
+    if label.endswith("]"):
+        head, _, idx = label[:-1].rpartition("[")
+        if idx.isdigit() and head:
+            return head, int(idx)
+    return label, None
+
+
+def _finite(x: float):
+    return float(x) if math.isfinite(x) else None
+
+
+def parameter_table(result: FitResult) -> "OrderedDict[str, dict]":
+    """`{name: {"initial", "value", "stderr", "unit"}}` with vectors as lists, grouped by
+    parameter (`transform.translation`, `light[1].position`, `material.ks`, …)."""
+    values = result.values()
+    initial = result.initial_values()
+    stderr = result.stderr()
+    table: OrderedDict[str, dict] = OrderedDict()
+    for label in values:
+        name, idx = _group(label)
+        entry = table.setdefault(name, {"initial": [], "value": [], "stderr": [],
+                                        "unit": _UNITS.get(name.rsplit(".", 1)[-1], "")})
+        entry["initial"].append(initial[label])
+        entry["value"].append(values[label])
+        entry["stderr"].append(_finite(stderr[label]) if label in stderr else None)
+        entry["vector"] = idx is not None
+    for entry in table.values():
+        if not entry.pop("vector"):
+            for k in ("initial", "value", "stderr"):
+                entry[k] = entry[k][0]
+    return table
+
+
+def write_json(path: Path, data) -> None:
+    """Write JSON atomically (strict: no NaN/inf)."""
+    text = json.dumps(data, indent=2, allow_nan=False)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
+                  cameras=None, target_files=None, extra: dict | None = None) -> dict:
+    """Write the output folder (see the module docstring); returns `{what: path}`.
+
+    `spec` is the initial scene (its non-free values are kept), `targets` the target
+    images (`[H W 3|4]`, one per view), `cameras` the views' initial `CameraSpec`s (default:
+    `spec.camera`), `target_files` their file names (for the record), `extra` more JSON keys.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    space = result.space
+    cameras = list(cameras) if cameras is not None else [spec.camera]
+    paths = {}
+    fitted = fitted_spec(spec, space, result.y)
+    mesh = fitted_mesh(space, result.y)
+    if mesh is not None:
+        mesh_path = folder / "fitted_mesh.ply"
+        dr.save_mesh(mesh, mesh_path)
+        fitted = sf.SceneSpec(mesh=sf.MeshSpec(path=str(mesh_path.resolve())),
+                              transform=fitted.transform, camera=fitted.camera,
+                              lights=fitted.lights, material=fitted.material,
+                              render=fitted.render)
+        paths["mesh"] = mesh_path
+    if space.hook is None:
+        paths["scene"] = folder / "fitted.toml"
+        sf.dump_scene_file(fitted, paths["scene"])
+    for k, (init, fit) in enumerate(zip(result.initial_renders, result.renders)):
+        for tag, img in (("initial", init), ("fitted", fit)):
+            p = folder / f"{tag}_view{k}.png"
+            dr.save_image(p, np.clip(img, 0, 1))
+            paths[f"{tag}_view{k}"] = p
+    paths["comparison"] = folder / "comparison.png"
+    dr.save_image(paths["comparison"], images.comparison(
+        [np.asarray(t)[..., :3] for t in targets], result.initial_renders, result.renders))
+    paths["loss"] = folder / "loss.png"
+    dr.save_image(paths["loss"], images.loss_plot(result.losses, result.stage_ends))
+    paths["progress"] = folder / "progress.gif"
+    frames = result.frames or [images.to_uint8(result.initial_renders[0]),
+                               images.to_uint8(result.renders[0])]
+    frames = frames + [frames[-1]] * 5  # hold the last frame
+    dr.save_gif(paths["progress"], np.stack(frames), fps=8)
+    unc = result.uncertainty
+    data = OrderedDict(
+        solver=result.solver,
+        iterations=result.steps,
+        stopped=result.stopped,
+        solver_result=result.result,
+        final_loss=result.loss,
+        initial_loss=result.initial_loss,
+        wall_time_s=result.seconds,
+        free=list(space.names),
+        parameters=parameter_table(result),
+        standard_errors=None if unc is None else OrderedDict(
+            method="cov = s2 (J^T J)^-1 at the optimum, delta method to user units",
+            s2=_finite(unc.s2), residuals=unc.m, parameters=unc.n, rank=unc.rank),
+        loss_history=result.losses,
+        stage_ends=result.stage_ends,
+        fitted=fitted.to_dict(),
+        views=[c.to_dict() for c in view_specs(cameras, space, result.y)],
+        targets=list(target_files) if target_files is not None else None,
+        multistart_losses=None if result.start_losses is None else [
+            _finite(v) for v in np.asarray(result.start_losses).tolist()],
+        renders={k: p.name for k, p in paths.items() if k != "scene"},
+        fitted_scene=paths["scene"].name if "scene" in paths else None,
+    )
+    if extra:
+        data.update(extra)
+    paths["result"] = folder / "result.json"
+    write_json(paths["result"], data)
+    return paths

@@ -1,0 +1,115 @@
+"""`diffrast fit` and `diffrast demo` end to end through `diffrast.cli.main`."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import diffrast as dr
+from diffrast import cli
+from diffrast import scene_file as sf
+
+SIZE = 24
+
+
+def _scene(**material) -> sf.SceneSpec:
+    spec = sf.with_overrides(sf.default_scene(), width=SIZE, height=SIZE, mode="hard")
+    return dataclasses.replace(spec, material=dataclasses.replace(spec.material, **material))
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fit")
+    true = _scene()
+    scene, settings = sf.build_scene(true)
+    rgb = np.asarray(dr.render(scene, settings).rgb)
+    dr.save_image(folder / "target.png", rgb)
+    sf.dump_scene_file(_scene(ka=0.2, kd=0.5, ks=0.25, shininess=20.0), folder / "initial.toml")
+    return folder
+
+
+def test_fit_end_to_end(files, capsys):
+    out = files / "out"
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+                     "--free", "material", "--steps", "8", "-o", str(out)])
+    assert code == 0, capsys.readouterr().err
+    for name in ("result.json", "fitted.toml", "comparison.png", "loss.png", "progress.gif",
+                 "fitted_view0.png", "initial_view0.png"):
+        assert (out / name).is_file(), name
+    result = json.loads((out / "result.json").read_text())
+    assert result["solver"] == "lm" and result["iterations"] >= 1
+    assert result["final_loss"] < result["initial_loss"]
+    assert result["free"] == ["material.ka", "material.kd", "material.ks", "material.shininess"]
+    ks = result["parameters"]["material.ks"]
+    assert set(ks) == {"initial", "value", "stderr", "unit"} and ks["initial"] == pytest.approx(0.25)
+    assert abs(ks["value"] - 0.4) < 0.02  # 8-bit target: close, not exact
+    assert isinstance(result["wall_time_s"], float) and result["loss_history"]
+    fitted = sf.load_scene_file(out / "fitted.toml")
+    assert fitted.material.ks == pytest.approx(ks["value"])
+    assert result["fitted"]["material"]["ks"] == pytest.approx(ks["value"])
+    assert cli.main(["render", str(out / "fitted.toml"), "-o", str(out / "again.png")]) == 0
+    assert dr.load_image(out / "comparison.png").shape[1] > 4 * SIZE
+    stdout = capsys.readouterr().out
+    assert "material.ks" in stdout and str(out) in stdout
+
+
+def test_fit_writes_the_pose_back_into_transform(files, tmp_path):
+    out = tmp_path / "pose"
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+                     "--free", "pose.translation", "--steps", "1", "--mode", "hard", "-o",
+                     str(out)])
+    assert code == 0
+    fitted = sf.load_scene_file(out / "fitted.toml")
+    result = json.loads((out / "result.json").read_text())
+    assert list(fitted.transform.translation) == pytest.approx(
+        result["parameters"]["transform.translation"]["value"], abs=1e-6)
+    assert fitted.transform.scale == pytest.approx((1.0, 1.0, 1.0))
+
+
+def test_size_mismatch_is_a_usage_error(files, tmp_path, capsys):
+    small = tmp_path / "small.png"
+    dr.save_image(small, np.zeros((SIZE - 4, SIZE, 3)))
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(small), "--free",
+                     "material", "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert str(small) in err and f"{SIZE}x{SIZE - 4}" in err and f"{SIZE}x{SIZE}" in err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--free", "materal"], "did you mean 'material'"),
+    (["--free", "light[5].position"], "light"),
+    (["--free", "material", "--steps", "0"], "--steps"),
+])
+def test_bad_arguments_are_usage_errors(files, tmp_path, capsys, args, message):
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+                     *args, "-o", str(tmp_path / "o")])
+    assert code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_missing_target_and_camera_files(files, tmp_path, capsys):
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(tmp_path / "no.png"),
+                     "--free", "material", "-o", str(tmp_path / "o")])
+    assert code == 2 and "no.png" in capsys.readouterr().err
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+                     "--camera", str(tmp_path / "cam.toml"), "--free", "material", "-o",
+                     str(tmp_path / "o")])
+    assert code == 2 and "cam.toml" in capsys.readouterr().err
+
+
+def test_demo_small(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert cli.main(["demo", "-o", str(out), "--size", "24", "--steps", "2"]) == 0
+    stdout = capsys.readouterr().out
+    for name in ("result.json", "fitted.toml", "comparison.png", "loss.png", "progress.gif",
+                 "target.png", "initial.toml"):
+        assert (out / name).is_file(), name
+    assert "recovered" in stdout and "transform.rotation_vector_deg[0]" in stdout
+    assert str(out) in stdout
+    result = json.loads((out / "result.json").read_text())
+    assert set(result["demo"]["errors"]) == {
+        "rotation_error_deg", "translation_error_percent_of_size", "light_position_error",
+        "material_max_relative_error"}
+    sf.load_scene_file(out / "initial.toml")

@@ -1,0 +1,64 @@
+"""Gradient checks (fwd and rev) of the pose parameterisation and of the whole residual
+function with respect to `y`, on a tiny soft-mode scene in float64."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import diffrast as dr
+import fitting as ft
+from diffrast import scene_file as sf
+
+
+@pytest.mark.parametrize("rotvec", [np.zeros(3), np.array([1e-7, -2e-7, 1e-7]),
+                                    np.array([0.0, 0.0, math.pi]),
+                                    np.array([math.pi / math.sqrt(2), math.pi / math.sqrt(2), 0])])
+def test_pose_parameterisation_gradients(rotvec):
+    base = np.eye(4)
+    base[:3, :3] = np.asarray(ft.lie.so3_exp(jnp.asarray(rotvec)))
+    base[:3, 3] = [0.3, -0.2, 1.0]
+    rigid = ft.Rigid(base)
+    for u in (np.zeros(6), np.array([1e-8, 0, 0, 0, 0, 0]),
+              np.array([math.pi - 1e-3, 0.0, 0.0, 0.1, 0.2, 0.3])):
+        check_grads(rigid, (jnp.asarray(u),), order=1, modes=("fwd", "rev"), atol=1e-6,
+                    rtol=1e-6, eps=1e-6)
+        assert np.all(np.isfinite(np.asarray(jax.jacrev(rigid)(jnp.asarray(u)))))
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    spec = sf.SceneSpec(
+        mesh=sf.MeshSpec(builtin="icosphere", subdivisions=1),
+        transform=sf.TransformSpec(scale=(1.0, 0.8, 0.6), rotation=(1.0, 2.0, 0.5, 25.0)),
+        camera=sf.CameraSpec(eye=(0.5, 0.8, 3.0), fov_y=50.0, width=16, height=16),
+        render=sf.RenderSpec(mode="soft", sigma=2e-3, gamma=5e-2))
+    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
+    space = ft.ParamSpace.create(base, "pose,light[1].position,light.intensity,material")
+    settings = dr.RenderSettings(mode="soft", shading="phong", sigma=2e-3, gamma=5e-2)
+    rng = np.random.default_rng(0)
+    objective = ft.Objective.create(space, [rng.uniform(size=(16, 16, 4))], settings,
+                                    margin=2.0)
+    y = jnp.asarray(rng.standard_normal(space.size) * 0.02)
+    return objective, y
+
+
+def test_residual_function_gradients_soft_mode(tiny):
+    objective, y = tiny
+
+    def f(y):
+        return ft.residual_fn(y, objective)[0]
+
+    check_grads(f, (y,), order=1, modes=("fwd", "rev"), atol=2e-5, rtol=2e-5, eps=1e-6)
+
+
+def test_lsq_fn_has_the_same_linearisation(tiny):
+    objective, y = tiny
+    t = jnp.asarray(np.random.default_rng(1).standard_normal(y.shape))
+    (r1, _), (t1, _) = jax.jvp(lambda y: ft.objective.lsq_fn(y, objective), (y,), (t,))
+    (r2, _), (t2, _) = jax.jvp(lambda y: ft.residual_fn(y, objective), (y,), (t,))
+    np.testing.assert_allclose(r1, r2, atol=1e-12)
+    np.testing.assert_allclose(t1, t2, rtol=1e-9, atol=1e-12)

@@ -1,0 +1,75 @@
+"""Every solver on a hard-mode light + material fit (float64, 32x32), and robust losses."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffrast as dr
+import fitting as ft
+from diffrast import scene_file as sf
+
+SIZE = 32
+FREE = "light[1].position,material"
+
+
+@pytest.fixture(scope="module")
+def problem():
+    spec = sf.with_overrides(sf.default_scene(), width=SIZE, height=SIZE, mode="hard")
+    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
+    space = ft.ParamSpace.create(base, FREE)
+    y_init = np.asarray(space.inverse({
+        "light[1].position": np.array([2.4, 4.6, 3.5]), "material.ka": 0.15,
+        "material.kd": 0.55, "material.ks": 0.3, "material.shininess": 24.0}))
+    settings = dr.RenderSettings(mode="hard", shading="phong")
+    objective = ft.Objective.create(space, [np.zeros((SIZE, SIZE, 3))], settings,
+                                    y=np.stack([space.y0(), y_init]))
+    target = ft.synthesize(objective, "lm", space.y0())[0][..., :3]
+    return space, objective.with_targets([target]), y_init, target
+
+
+def test_lm_recovers_light_position_and_material_in_hard_mode(problem):
+    space, objective, y_init, _ = problem
+    result = ft.fit(objective, solver="lm", steps=30, y0=y_init, patience=6, loss_rtol=1e-16,
+                    uncertainty=False, progress=False)
+    got, true = result.values(), result.values(np.zeros(space.size))
+    light = np.linalg.norm([got[f"light[1].position[{i}]"] - true[f"light[1].position[{i}]"]
+                            for i in range(3)])
+    assert light < 1e-3 * 1.9
+    for k in ("material.ka", "material.kd", "material.ks", "material.shininess"):
+        assert abs(got[k] - true[k]) < 0.01 * true[k], (k, got[k], true[k])
+
+
+@pytest.mark.parametrize("solver, steps, factor", [
+    ("gn", 8, 1e-4), ("dogleg", 10, 1e-4), ("bfgs", 25, 0.2), ("adam", 30, 0.5)])
+def test_every_solver_reduces_the_loss(problem, solver, steps, factor):
+    _, objective, y_init, _ = problem
+    result = ft.fit(objective, solver=solver, steps=steps, y0=y_init, patience=steps,
+                    learning_rate=0.05, uncertainty=False, progress=False)
+    assert result.solver == solver
+    assert np.isfinite(result.loss)
+    assert result.loss < factor * result.initial_loss, result.losses
+
+
+def test_huber_resists_outliers(problem):
+    space, objective, _, target = problem
+    rng = np.random.default_rng(0)
+    corrupted = np.array(target)
+    bad = rng.random(corrupted.shape[:2]) < 0.03
+    corrupted[bad] = rng.random((int(bad.sum()), 3))
+    y0 = np.zeros(space.size)
+
+    def error(obj):
+        r = ft.fit(obj, solver="lm", steps=12, patience=4, uncertainty=False, progress=False)
+        return max(abs(a - b) for a, b in zip(r.values().values(), r.values(y0).values()))
+
+    huber = ft.Objective(objective.space, objective.with_targets([corrupted]).targets,
+                         objective.settings, ft.LossConfig(robust="huber", robust_scale=0.02,
+                                                           dtype=jnp.float64))
+    assert error(huber) < 0.5 * error(objective.with_targets([corrupted]))
+
+
+def test_solver_names_are_validated():
+    with pytest.raises(ValueError, match="solver must be one of"):
+        ft.make_solver("newton")
+    with pytest.raises(ValueError, match="learning_rate"):
+        ft.make_solver("adam", learning_rate=0.0)
