@@ -83,8 +83,10 @@ def main(argv=None) -> int:
                                        "bike.frame_position": jnp.asarray(POSITION_TRUE)}))
 
     settings = ft.settings_from_spec(spec)
+    # fade=True: continuous colours at the silhouettes of the thin bars against the white
+    # background (see fitting.LossConfig); the target is formed the same way below.
     objective = ft.Objective.create(space, None, settings, y=np.stack([space.y0(), y_true]),
-                                    pyramid_levels=3)
+                                    pyramid_levels=3, fade=True)
     targets = ft.synthesize(objective, "lm", y_true)
     objective = objective.with_targets(targets)
     result = ft.fit(objective, solver="lm", steps=steps, patience=4,

@@ -52,9 +52,9 @@ from .uncertainty import standard_errors as standard_errors
 from .views import View as View
 
 __all__ = [
-    "Additive", "Aux", "FitResult", "LogScale", "Logit", "LossConfig", "Objective",
-    "ParamSpace", "Rigid", "RunResult", "SOLVERS", "SceneBase", "Target", "Uncertainty",
-    "UnitDirection", "View", "decompose_model", "settings_from_spec", "evaluate", "final_jacobian", "fit", "lie",
-    "losses", "make_solver", "outputs", "synthetic", "render_views", "residual_fn", "run", "run_batch", "scalar_fn",
-    "standard_errors", "synthesize", "trace_count",
+    "Additive", "Aux", "decompose_model", "evaluate", "final_jacobian", "fit", "FitResult",
+    "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver", "Objective", "outputs",
+    "ParamSpace", "render_views", "residual_fn", "Rigid", "run", "run_batch", "RunResult",
+    "scalar_fn", "SceneBase", "settings_from_spec", "SOLVERS", "standard_errors", "synthesize",
+    "synthetic", "Target", "trace_count", "Uncertainty", "UnitDirection", "View",
 ]

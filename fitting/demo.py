@@ -5,8 +5,8 @@ The target is the built-in default scene (`diffrast.scene_file.default_scene`: t
 mode. The initial guess perturbs all three groups — the pose by an 18° rotation and a
 translation of 10 % of the object's size, the point light moved by about a metre, every
 material coefficient changed — and Levenberg–Marquardt fits 13 parameters back (pose 6,
-light position 3, ka/kd/ks/shininess 4) from the RGBA target (colour, silhouette, and a
-3-level Gaussian pyramid of the colour residuals, silhouette weight 0.1). `run_demo` returns the fit and a table
+light position 3, ka/kd/ks/shininess 4) from the RGBA target (colour, silhouette weight 0.1,
+a 3-level Gaussian pyramid of the colour residuals). `run_demo` returns the fit and a table
 of true / initial / recovered / error, and writes the usual fit outputs plus `target.png`
 and `initial.toml` (the perturbed scene: `diffrast fit initial.toml --target target.png
 --free pose,light[1].position,material` repeats the fit from the files).

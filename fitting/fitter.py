@@ -162,7 +162,8 @@ def _schedule(schedule, objective: Objective, steps: int) -> list[tuple[float, f
 def fit(objective: Objective, *, solver="lm", steps: int = 50,
         schedule: Sequence | None = None, y0=None, starts=None, start_steps: int = 10,
         spread=0.1, seed: int = 0, patience: int = 10, min_improvement: float = 1e-5,
-        loss_rtol: float = 0.0, frame_every: int = 1, progress: bool | None = None, uncertainty: bool = True,
+        loss_rtol: float = 0.0, frame_every: int = 1, progress: bool | None = None,
+        uncertainty: bool = True,
         rtol: float = 1e-6, atol: float = 1e-8, learning_rate: float = 0.02,
         margin: float = 1.25, callback=None) -> FitResult:
     """Fit the objective's free parameters (see the module docstring).

@@ -13,13 +13,11 @@ changing σ/γ for annealing or swapping targets never recompiles. Per view the 
 
     robust( rgb_weight · pyramid(mask ⊙ (rgb − target)) ,  silhouette_weight · (alpha − mask) )
 
-concatenated over views, where `rgb` is the render faded to the background where its coverage
-is low: `f·rgb + (1 − f)·background`, `f = min(alpha/0.5, 1)`. That is the render itself in
-hard mode and inside the object (SoftRas' alpha is at least 3/4 there, even at internal edges);
-outside the silhouette it keeps colours continuous: the soft blend's own colour jumps to the
-background when a pixel's last, nearly transparent candidate leaves the cut-off radius,
-because the background's softmax weight `exp((ε − z_max)/γ)` vanishes for small γ. The silhouette block exists only for
-targets with a mask (the alpha channel of an RGBA target) when `silhouette_weight > 0`. `aux` (`Aux`) carries the loss, the
+concatenated over views, where `rgb` is the render (exactly what `diffrast.render` and
+`diffrast render` produce, so targets rendered by diffrast match the model). With
+`LossConfig(fade=True)` it is faded to the background where the coverage is low (see there).
+The silhouette block exists only for targets with a mask (the alpha channel of an RGBA
+target) when `silhouette_weight > 0`. `aux` (`Aux`) carries the loss, the
 renders of every view, and the fragment-overflow flag.
 
 Fragment capacity: `create` plans it at the initial scenes with `margin` (outside any
@@ -100,6 +98,16 @@ class LossConfig(eqx.Module):
     a full weight makes Gauss–Newton models poor far from the optimum (2–3x more steps, and
     more local minima, on the demo). Raise it for targets whose colour says little (a
     uniformly coloured object on a similar background).
+
+    `fade=True` compares `f·rgb + (1 − f)·background` with `f = min(alpha/0.5, 1)` instead of
+    the render's own colour: identical in hard mode and inside the object (SoftRas' alpha is
+    at least 3/4 there, even at internal edges), and continuous outside the silhouette. The
+    soft blend's own colour is not: a pixel takes the colour of its last, nearly transparent
+    candidate until that candidate leaves the cut-off radius and then jumps to the
+    background, because the background's softmax weight `exp((ε − z_max)/γ)` vanishes for
+    small γ. Those jumps stall Levenberg–Marquardt on thin geometry against a contrasting
+    background (see `examples/bicycle.py`). Targets must then be formed the same way (e.g.
+    with `fitting.synthesize`), so it is off by default.
     """
 
     rgb_weight: Float[Array, ""]
@@ -108,9 +116,11 @@ class LossConfig(eqx.Module):
     silhouette: bool = eqx.field(static=True)
     pyramid_levels: int = eqx.field(static=True)
     robust: str = eqx.field(static=True)
+    fade: bool = eqx.field(static=True)
 
     def __init__(self, rgb_weight=1.0, silhouette_weight=0.1, *, pyramid_levels: int = 1,
-                 robust: str = "l2", robust_scale=0.1, dtype=jnp.float32):
+                 robust: str = "l2", robust_scale=0.1, fade: bool = False,
+                 dtype=jnp.float32):
         if robust not in losses.ROBUST_KINDS:
             raise ValueError(f"LossConfig(robust=...) must be one of {losses.ROBUST_KINDS}; "
                              f"got {robust!r}")
@@ -128,6 +138,7 @@ class LossConfig(eqx.Module):
         self.silhouette = float(silhouette_weight) > 0
         self.pyramid_levels = pyramid_levels
         self.robust = robust
+        self.fade = bool(fade)
 
 
 class Aux(eqx.Module):
@@ -276,12 +287,10 @@ def residual_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux
     background = objective.settings.background
     for scene, target in zip(objective.space.bind(y), objective.targets):
         out = dr.render(scene, objective.settings)
-        # Fade to the background where the coverage is below 1/2 (a no-op in hard mode and
-        # inside the object, where SoftRas' alpha is >= 3/4 even at internal edges): the soft
-        # blend's own colour jumps where a pixel's last, nearly transparent candidate leaves
-        # the cut-off (its background weight exp((ε − z_max)/γ) vanishes for small γ).
-        fade = jnp.clip(out.alpha[..., None] / _FADE_ALPHA, 0, 1)
-        rgb = fade * out.rgb + (1 - fade) * background
+        rgb = out.rgb
+        if cfg.fade:  # see LossConfig: continuous colours at the silhouette
+            fade = jnp.clip(out.alpha[..., None] / _FADE_ALPHA, 0, 1)
+            rgb = fade * rgb + (1 - fade) * background
         diff = rgb - target.rgb
         if target.mask is not None:
             diff = diff * target.mask[..., None]

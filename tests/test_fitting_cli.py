@@ -42,7 +42,8 @@ def test_fit_end_to_end(files, capsys):
     assert result["final_loss"] < result["initial_loss"]
     assert result["free"] == ["material.ka", "material.kd", "material.ks", "material.shininess"]
     ks = result["parameters"]["material.ks"]
-    assert set(ks) == {"initial", "value", "stderr", "unit"} and ks["initial"] == pytest.approx(0.25)
+    assert set(ks) == {"initial", "value", "stderr", "unit"}
+    assert ks["initial"] == pytest.approx(0.25)
     assert abs(ks["value"] - 0.4) < 0.02  # 8-bit target: close, not exact
     assert isinstance(result["wall_time_s"], float) and result["loss_history"]
     fitted = sf.load_scene_file(out / "fitted.toml")

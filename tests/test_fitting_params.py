@@ -263,3 +263,28 @@ def test_scene_base_from_scene_and_fixed_view():
     np.testing.assert_allclose(bound.camera.view, scene.camera.view)
     with pytest.raises(ValueError, match="fixed camera"):
         ft.ParamSpace.create(base, "camera")
+
+
+def test_free_camera_moves_the_view_and_is_written_back(spec):
+    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
+    space = ft.ParamSpace.create(base, "camera")
+    assert space.names == ("camera.eye", "camera.target")
+    J = jax.jacfwd(lambda y: space.bind(y)[0].camera.view)(space.y0())
+    assert np.abs(np.asarray(J)).sum(axis=(0, 1)).min() > 0  # every parameter moves the view
+    y = jnp.asarray([0.1, -0.2, 0.3, 0.05, 0.0, -0.1])
+    fitted = spec_out.fitted_spec(spec, space, y)
+    assert fitted.camera.eye == pytest.approx(tuple(np.add(spec.camera.eye, [0.1, -0.2, 0.3])))
+    assert fitted.camera.target == pytest.approx((0.05, 0.0, -0.1))
+
+
+def test_multiview_names_and_view_specs(spec):
+    cams = [spec.camera, dataclasses.replace(spec.camera, eye=(3.0, 0.0, 1.0))]
+    base = ft.SceneBase.from_spec(spec, views=cams, dtype=jnp.float64)
+    space = ft.ParamSpace.create(base, "camera[1].eye,pose")
+    assert space.names == ("pose", "camera[1].eye")
+    y = jnp.zeros(space.size).at[6].set(0.5)
+    scenes = space.bind(y)
+    assert len(scenes) == 2
+    np.testing.assert_allclose(scenes[0].model, scenes[1].model)
+    specs = spec_out.view_specs(cams, space, y)
+    assert specs[0] == cams[0] and specs[1].eye == pytest.approx((3.5, 0.0, 1.0))

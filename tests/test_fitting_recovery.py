@@ -90,15 +90,3 @@ def test_steps_and_annealing_do_not_recompile(problem):
     result = ft.fit(objective, schedule=schedule, y0=y_init, uncertainty=False, progress=False)
     assert ft.trace_count() == before
     assert result.stage_ends == [2, 4] and len(result.losses) == 4
-
-
-def test_multistart_keeps_the_best_start(problem):
-    space, objective, y_init, _ = problem
-    rng = np.random.default_rng(0)
-    starts = np.stack([y_init, np.zeros(space.size), y_init + 0.05 * rng.standard_normal(
-        space.size)])
-    result = ft.fit(objective, starts=starts, start_steps=2, steps=2, uncertainty=False,
-                    progress=False)
-    assert result.start_losses.shape == (3,)
-    assert int(np.argmin(result.start_losses)) == 1  # the start at the truth wins
-    assert result.loss <= result.start_losses.min() + 1e-12

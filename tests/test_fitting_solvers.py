@@ -68,8 +68,54 @@ def test_huber_resists_outliers(problem):
     assert error(huber) < 0.5 * error(objective.with_targets([corrupted]))
 
 
+def test_multistart_keeps_the_best_start(problem):
+    space, objective, y_init, _ = problem
+    rng = np.random.default_rng(0)
+    starts = np.stack([y_init, np.zeros(space.size),
+                       y_init + 0.05 * rng.standard_normal(space.size)])
+    result = ft.fit(objective, starts=starts, start_steps=2, steps=2, uncertainty=False,
+                    progress=False)
+    assert result.start_losses.shape == (3,)
+    assert int(np.argmin(result.start_losses)) == 1  # the start at the truth wins
+    assert result.loss <= result.start_losses.min() + 1e-12
+    # the initial render is the user's y0 (zeros here), not the best start
+    assert result.initial_loss == pytest.approx(0.0, abs=1e-20)
+
+
+def test_random_starts_are_seeded(problem):
+    _, objective, y_init, _ = problem
+    a = ft.fit(objective, starts=2, seed=5, start_steps=1, steps=1, y0=y_init,
+               uncertainty=False, progress=False)
+    b = ft.fit(objective, starts=2, seed=5, start_steps=1, steps=1, y0=y_init,
+               uncertainty=False, progress=False)
+    np.testing.assert_array_equal(a.start_losses, b.start_losses)
+
+
 def test_solver_names_are_validated():
     with pytest.raises(ValueError, match="solver must be one of"):
         ft.make_solver("newton")
     with pytest.raises(ValueError, match="learning_rate"):
         ft.make_solver("adam", learning_rate=0.0)
+
+
+def test_per_vertex_colours_with_adam(tmp_path):
+    spec = sf.SceneSpec(mesh=sf.MeshSpec(builtin="icosphere", subdivisions=1),
+                        camera=sf.CameraSpec(eye=(0.0, 0.5, 3.0), width=20, height=20),
+                        render=sf.RenderSpec(mode="hard", shading="gouraud"))
+    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
+    space = ft.ParamSpace.create(base, "colors")
+    assert space.size == 3 * base.mesh.vertices.shape[0]
+    rng = np.random.default_rng(0)
+    y_true = rng.standard_normal(space.size)
+    objective = ft.Objective.create(space, [np.zeros((20, 20, 3))],
+                                    ft.settings_from_spec(spec, dtype=jnp.float64))
+    target = ft.synthesize(objective, "adam", y_true)[0][..., :3]
+    objective = objective.with_targets([target])
+    result = ft.fit(objective, solver="adam", steps=60, learning_rate=0.1, patience=60,
+                    uncertainty=False, progress=False)
+    assert result.loss < 0.1 * result.initial_loss
+    paths = ft.outputs.write_outputs(tmp_path, result, spec, [target])
+    fitted = sf.load_scene_file(paths["scene"])
+    assert fitted.mesh.path is not None and fitted.mesh.path.endswith("fitted_mesh.ply")
+    mesh = dr.load_mesh(fitted.mesh.path)
+    assert mesh.colors is not None and mesh.vertices.shape == base.mesh.vertices.shape
