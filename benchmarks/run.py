@@ -1044,7 +1044,8 @@ def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeat
     def surface_of(params):
         scene = build_scene(params, faces_arr, eye, lr, size)
         return prepare_surface(scene.mesh, scene.model, scene.camera, scene.material,
-                               scene.lights, "phong", two_sided=False)
+                               scene.lights, "phong", two_sided=False,
+                               tris=rm._triangles(scene, True), stacked=mode == "soft")
 
     cam = build_scene(params, faces_arr, eye, lr, size).camera
     material = params["material"]
@@ -1102,13 +1103,55 @@ def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeat
                  jnp.full((1, size, size), 0.5, F32))
     back["full fwd+bwd (render)"], _ = timed(fwd_bwd, *full_args)
     back["full fwd (render)"], _ = timed(images, *full_args[:5])
+    ops = {"fwd": xla_op_profile(images, full_args[:5]),
+           "fwd_bwd": xla_op_profile(fwd_bwd, full_args)}
     total_fwd = sum(s["min_s"] for s in stages.values())
     for s in stages.values():
         s["share_of_stage_sum"] = s["min_s"] / total_fwd
     dominant = max(stages, key=lambda k: stages[k]["min_s"])
     return {"mode": mode, "sigma": sigma, "faces": faces, "size": size, "capacity": capacity,
             "fragments_needed": needed, "chunk": chunk, "stages_fwd": stages,
-            "backward": back, "stage_sum_fwd_s": total_fwd, "dominant_fwd_stage": dominant}
+            "backward": back, "stage_sum_fwd_s": total_fwd, "dominant_fwd_stage": dominant,
+            "xla_ops": ops}
+
+
+def xla_op_profile(fn, args, top: int = 12, calls: int = 3) -> dict:
+    """Per-XLA-op time of one jitted function from a `jax.profiler` trace (host CPU events).
+
+    Returns `{"total_ms", "top": [(op name, ms per call, count per call), ...]}`; this is what
+    found the slow spots in this code base (fusions XLA:CPU emits badly), where stage timings
+    mislead because fusion crosses stage boundaries.
+    """
+    import collections
+    import glob
+    import gzip
+    import json
+    import shutil
+    import tempfile
+
+    f = jax.jit(fn)
+    jax.block_until_ready(f(*args))
+    tmp = tempfile.mkdtemp(prefix="diffrast-trace-")
+    try:
+        with jax.profiler.trace(tmp, create_perfetto_trace=True):
+            for _ in range(calls):
+                jax.block_until_ready(f(*args))
+        files = glob.glob(os.path.join(tmp, "**", "*.trace.json.gz"), recursive=True)
+        if not files:
+            return {"total_ms": None, "top": [], "note": "no trace written"}
+        with gzip.open(files[0]) as fh:
+            data = json.load(fh)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    events = data["traceEvents"] if isinstance(data, dict) else data
+    dur, cnt = collections.Counter(), collections.Counter()
+    skip = ("$", "Pjit", "Common", "ThunkExecutor", "while")
+    for e in events:
+        if e.get("ph") == "X" and not str(e.get("name", "")).startswith(skip):
+            dur[e["name"]] += e.get("dur", 0)
+            cnt[e["name"]] += 1
+    return {"total_ms": sum(dur.values()) / calls / 1e3,
+            "top": [(k, v / calls / 1e3, cnt[k] // calls) for k, v in dur.most_common(top)]}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1303,6 +1346,14 @@ def write_markdown(results: dict, path: str | os.PathLike) -> None:
             L += ["", f"Forward is dominated by **{p['dominant_fwd_stage']}** "
                   f"({100 * p['stages_fwd'][p['dominant_fwd_stage']]['share_of_stage_sum']:.0f}%"
                   " of the stage sum).", ""]
+            for which, op in (p.get("xla_ops") or {}).items():
+                if not op.get("top"):
+                    continue
+                L += [f"Top XLA ops, full {which} (jax.profiler; total op time "
+                      f"{op['total_ms']:.1f} ms per call):", "",
+                      "| XLA op | ms per call | count per call |", "|---|---|---|"]
+                L += [f"| `{name}` | {ms:.2f} | {n} |" for name, ms, n in op["top"]]
+                L.append("")
     else:
         L.append("Not profiled (run with `--profile`).")
     pathlib.Path(path).write_text("\n".join(L) + "\n")

@@ -47,3 +47,18 @@ def safe_pow(base: Array, exponent: Array) -> Array:
     pos = base > 0
     safe_base = jnp.where(pos, base, 1)
     return jnp.where(pos, jnp.exp(exponent * jnp.log(safe_base)), 0)
+
+
+def ramp(x: Array, lo=0.0) -> Array:
+    """`max(x, lo)` as a select.
+
+    `jnp.maximum`'s derivative rule compares its operand with its own result; when XLA:CPU
+    recomputes the operand in another fusion with different rounding, that comparison can
+    fail and the derivative silently becomes 0 (or half). A select has no such comparison.
+    """
+    return jnp.where(x > lo, x, lo)
+
+
+def clamp(x: Array, lo, hi) -> Array:
+    """`clip(x, lo, hi)` as selects (see `ramp`)."""
+    return jnp.where(x < lo, lo, jnp.where(x > hi, hi, x))

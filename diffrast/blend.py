@@ -30,11 +30,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._numerics import safe_divide, safe_normalize
+from . import _vec as V
+from ._numerics import ramp, safe_divide, safe_normalize
 from .fragments import make_fragments
 from .raster import Slots, Triangles, pixel_centres
 from .surface import Surface, shade
-from .visibility import chunked
+from .visibility import chunk_starts, chunked, skip_unused
 
 
 def hard_blend(tris: Triangles, winner: Int[Array, " P"], surface: Surface, material, lights,
@@ -44,12 +45,12 @@ def hard_blend(tris: Triangles, winner: Int[Array, " P"], surface: Surface, mate
     covered = winner < num_tris
     tri = jnp.minimum(winner, num_tris - 1)
     rows, cols = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
-    p = pixel_centres(rows, cols, height, tris.xy.dtype)
-    frags = make_fragments(tris, tri, p, covered, with_distance=False)
+    px, py = pixel_centres(rows, cols, height, tris.area2.dtype)
+    frags = make_fragments(tris, tri, px, py, covered, clamp_outside=False)
     rgb, normal, depth = shade(surface, frags, material, lights)
     m = covered[:, None]
-    rgb = jnp.where(m, rgb, background)
-    normal = jnp.where(m, normal, 0)
+    rgb = jnp.where(m, V.stack(rgb), background)
+    normal = jnp.where(m, V.stack(normal), 0)
     depth = jnp.where(covered, depth, 0)
     face = jnp.where(covered, frags.face, -1)
     alpha = covered.astype(rgb.dtype)
@@ -62,33 +63,36 @@ def soft_blend(tris: Triangles, slots: Slots, cand: Bool[Array, " C"], inside: B
                background_depth):
     """SoftRas aggregation (see the module docstring); returns `(rgb, alpha, depth, normal)`."""
     num_pixels = width * height
-    dtype = tris.xy.dtype
+    dtype = tris.area2.dtype
     px_to_ndc2 = (2.0 / min(width, height)) ** 2
     zmax = jax.lax.stop_gradient(zmax)
     xs = (chunked(slots.tri, chunk), chunked(slots.row, chunk), chunked(slots.col, chunk),
           chunked(slots.pixel, chunk), chunked(cand, chunk), chunked(inside, chunk))
 
-    @jax.checkpoint
     def body(acc, x):
         tri, row, col, pixel, ok, ins = x
-        p = pixel_centres(row, col, height, dtype)
-        frags = make_fragments(tris, tri, p, ins, with_distance=True)
+        px, py = pixel_centres(row, col, height, dtype)
+        frags = make_fragments(tris, tri, px, py, ins, distance=True)
         arg = frags.signed_dist2 * px_to_ndc2 / sigma
-        coverage = jnp.maximum(jax.nn.sigmoid(arg) - eps, 0) / (1 - eps)
-        log_uncovered = jnp.minimum(-jax.nn.softplus(arg) - jnp.log1p(-eps), 0)
+        coverage = ramp(jax.nn.sigmoid(arg) - eps) / (1 - eps)
+        log_uncovered = -ramp(jax.nn.softplus(arg) + jnp.log1p(-eps))
         rgb, normal, depth = shade(surface, frags, material, lights)
         zn = (far - depth) / (far - near)
         shift = zmax.at[pixel].get(mode="fill", fill_value=0)
-        expo = jnp.where(ok, jnp.minimum((zn - shift) / gamma, 30.0), 0)
+        expo = jnp.where(ok, -ramp(-(zn - shift) / gamma, -30.0), 0)
         wgt = jnp.where(ok, coverage * jnp.exp(expo), 0)
         log_uncovered = jnp.where(ok, log_uncovered, 0)
-        rows = jnp.concatenate(
-            [wgt[:, None] * rgb, wgt[:, None], (wgt * depth)[:, None], wgt[:, None] * normal,
-             log_uncovered[:, None]], axis=-1)
+        # jnp.stack, not V.stack: here XLA keeps the stack separate and it is faster.
+        rows = jnp.stack([wgt * rgb[0], wgt * rgb[1], wgt * rgb[2], wgt, wgt * depth,
+                          wgt * normal[0], wgt * normal[1], wgt * normal[2], log_uncovered],
+                         axis=-1)
         return acc.at[pixel].add(rows, mode="drop"), None
 
     acc0 = jnp.zeros((num_pixels, 9), dtype)
-    acc, _ = jax.lax.scan(body, acc0, xs)
+    # Checkpoint outside the cond: reverse mode then keeps only the per-pixel accumulator per
+    # chunk (with the checkpoint inside, cond's linearisation stored per-pair residuals).
+    step = jax.checkpoint(skip_unused(body, slots.used))
+    acc, _ = jax.lax.scan(step, acc0, (chunk_starts(slots, chunk), xs))
     w_bg = jnp.exp((background_depth - zmax) / gamma)
     total = acc[:, 3] + w_bg
     rgb = (acc[:, :3] + w_bg[:, None] * background) / total[:, None]

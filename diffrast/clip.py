@@ -36,45 +36,53 @@ def clip_near(
     face `f` in barycentric coordinates of the original face (row = sub-triangle vertex), with
     the original winding preserved; `valid[f, s]` says whether that slot holds a triangle.
     """
-    dtype = clip.dtype
-    d = clip[..., 2] + clip[..., 3]  # [F, 3] signed distance to the near plane (≥ 0 inside)
-    inside = jax.lax.stop_gradient(d) >= 0
-    n_in = jnp.sum(inside, axis=-1)
-    # Rotate each face so the "odd" vertex is first: the single inside vertex (1 inside)
-    # or the single outside vertex (2 inside). The rotation keeps the winding.
-    odd = jnp.where((n_in == 1)[:, None], inside, ~inside)
-    k = jnp.argmax(odd, axis=-1)
-    k = jnp.where((n_in == 1) | (n_in == 2), k, 0)
-    order = (k[:, None] + jnp.arange(3)[None, :]) % 3  # [F, 3]
-    perm = jax.nn.one_hot(order, 3, dtype=dtype)  # perm[f, j, i] = 1 if rotated j = original i
-    dr = jnp.take_along_axis(d, order, axis=-1)
-    da, db, dc = dr[:, 0], dr[:, 1], dr[:, 2]
-    t_ab = safe_divide(da, da - db)
-    t_ac = safe_divide(da, da - dc)
-    t_ca = safe_divide(dc, dc - da)
-    eye = jnp.eye(3, dtype=dtype)
-    ea, eb, ec = eye[0], eye[1], eye[2]
+    first, second, valid = clip_near_rows([clip[:, i, 2] + clip[:, i, 3] for i in range(3)])
+    weights = jnp.stack([jnp.stack([jnp.stack(row, axis=-1) for row in sub], axis=-2)
+                         for sub in (first, second)], axis=1)  # [F, 2, 3, 3]
+    return weights, jnp.stack(valid, axis=1)
 
-    def lerp(p, q, t):
-        return p[None, :] * (1 - t)[:, None] + q[None, :] * t[:, None]
 
-    ones = jnp.ones_like(da)
-    # One inside vertex a: triangle (a, a→b, a→c).
-    one_in = jnp.stack([lerp(ea, ea, ones * 0), lerp(ea, eb, t_ab), lerp(ea, ec, t_ac)], axis=1)
-    # Two inside (b, c), a outside: quad (a→b, b, c, c→a) as two triangles.
-    p_ab = lerp(ea, eb, t_ab)
-    p_ca = lerp(ec, ea, t_ca)
-    eb_f = jnp.broadcast_to(eb, p_ab.shape)
-    ec_f = jnp.broadcast_to(ec, p_ab.shape)
-    two_in_0 = jnp.stack([p_ab, eb_f, ec_f], axis=1)
-    two_in_1 = jnp.stack([p_ab, ec_f, p_ca], axis=1)
-    ident = jnp.broadcast_to(eye, one_in.shape)
-    zero = jnp.zeros_like(one_in)
-    first = jnp.where((n_in == 1)[:, None, None], one_in,
-                      jnp.where((n_in == 2)[:, None, None], two_in_0, ident))
-    second = jnp.where((n_in == 2)[:, None, None], two_in_1, zero)
-    rotated = jnp.stack([first, second], axis=1)  # [F, 2, 3, 3] weights over rotated vertices
-    # Explicit multiply-and-sum: XLA:CPU runs tiny batched dot_generals very slowly.
-    weights = jnp.sum(rotated[..., :, None] * perm[:, None, None, :, :], axis=-2)
-    valid = jnp.stack([n_in >= 1, n_in == 2], axis=1)
-    return weights, valid
+def clip_near_rows(d: list) -> tuple[list, list, list]:
+    """`clip_near` on rows: `d[i]` (`[F]`) is vertex `i`'s signed distance `z + w` to the plane.
+
+    Returns `(first, second, valid)`: `first[k][i]` / `second[k][i]` (`[F]`) are the weights of
+    original vertex `i` in vertex `k` of sub-triangle 0 / 1, `valid = [valid0, valid1]`.
+    """
+    inside = [jax.lax.stop_gradient(di) >= 0 for di in d]
+    n_in = inside[0].astype(jnp.int32) + inside[1].astype(jnp.int32) + inside[2].astype(jnp.int32)
+    one_in, two_in = n_in == 1, n_in == 2
+    zero = jnp.zeros_like(d[0])
+    one = jnp.ones_like(d[0])
+    # Row-wise throughout (XLA:CPU is slow on tiny trailing axes). For each rotation r, the
+    # "odd" vertex a = r (the single inside vertex with 1 inside, the single outside vertex
+    # with 2 inside), b = r+1, c = r+2 keep the winding; weights are built over the original
+    # vertices directly and the rotation is chosen per face with selects.
+    first = [[one if kk == i else zero for i in range(3)] for kk in range(3)]  # identity
+    second = [[zero] * 3 for _ in range(3)]
+    for r in range(3):
+        a, b, c = r, (r + 1) % 3, (r + 2) % 3
+        t_ab = safe_divide(d[a], d[a] - d[b])
+        t_ac = safe_divide(d[a], d[a] - d[c])
+        t_ca = safe_divide(d[c], d[c] - d[a])
+
+        def point(**w):
+            out = [zero, zero, zero]
+            for name, val in w.items():
+                out[{"a": a, "b": b, "c": c}[name]] = val
+            return out
+
+        p_ab = point(a=1 - t_ab, b=t_ab)
+        # One inside vertex a: triangle (a, a→b, a→c).
+        tri_one = [point(a=one), p_ab, point(a=1 - t_ac, c=t_ac)]
+        # Two inside (b, c), a outside: quad (a→b, b, c, c→a) as two triangles.
+        tri_two_0 = [p_ab, point(b=one), point(c=one)]
+        tri_two_1 = [p_ab, point(c=one), point(c=1 - t_ca, a=t_ca)]
+        odd = inside[a] & ~inside[b] & ~inside[c]  # a is the one inside vertex
+        use_one = one_in & odd
+        use_two = two_in & ~inside[a] & inside[b] & inside[c]
+        for kk in range(3):
+            for i in range(3):
+                first[kk][i] = jnp.where(use_one, tri_one[kk][i],
+                                         jnp.where(use_two, tri_two_0[kk][i], first[kk][i]))
+                second[kk][i] = jnp.where(use_two, tri_two_1[kk][i], second[kk][i])
+    return first, second, [n_in >= 1, two_in]

@@ -2,8 +2,14 @@
 
 Visibility (`diffrast.visibility`) decides *which* (pixel, triangle) pairs matter, under
 `stop_gradient`. This module recomputes, for exactly those pairs, everything that carries
-gradients: screen-space and perspective-correct barycentrics (mapped back to the original,
-unclipped face), NDC depth, and the signed distance from the pixel centre to the triangle.
+gradients: screen-space and perspective-correct barycentrics, NDC depth, and the signed
+distance from the pixel centre to the triangle.
+
+Attributes are interpolated over the sub-triangles of `diffrast.clip`: `corner_values` maps
+per-vertex attributes of the original faces to each sub-triangle's three corners once per
+render (`O(T)`; exact, since attributes are affine in the original barycentrics), so the
+per-fragment work is three gathers and two multiply-adds per channel. All per-fragment math
+is structure-of-arrays (`[N]` rows, see `diffrast._vec`).
 """
 
 from __future__ import annotations
@@ -12,79 +18,137 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._numerics import safe_divide
-from .raster import Triangles, edge_functions
+from ._numerics import clamp, ramp, safe_divide
+from .raster import Triangles, both_slots, edge_functions, gather_corners
 
 
 class Fragments(eqx.Module):
-    """Per-pair geometry. `N` pairs; `face` indexes the original mesh faces.
+    """Per-pair geometry for `N` (pixel, triangle) pairs.
 
-    **Fields:** `face` Int[N], `bary` Float[N 3] perspective-correct barycentrics over the
-    original face (clamped onto the triangle for pixels outside it), `z_ndc` Float[N],
-    `inside` Bool[N] (pixel centre inside the triangle), `dist2` Float[N] squared distance in
-    pixels from the pixel centre to the triangle (0 inside… see `signed_dist2`),
-    `signed_dist2` Float[N]: `+d²` inside, `−d²` outside, where `d` is the distance to the
-    triangle's boundary.
+    **Fields:** `tri` Int[N] sub-triangle index, `face` Int[N] its mesh face,
+    `bary` 3-tuple of Float[N]: perspective-correct barycentrics over the sub-triangle's
+    corners (clamped onto the triangle for pixels outside it), `z_ndc` Float[N] NDC depth
+    (None unless asked for), `inside` Bool[N] pixel centre inside the triangle,
+    `signed_dist2` Float[N] `+d²` inside, `−d²` outside, `d` the distance in pixels from the
+    pixel centre to the triangle's boundary (None unless asked for).
     """
 
+    tri: Int[Array, " N"]
     face: Int[Array, " N"]
-    bary: Float[Array, "N 3"]
-    z_ndc: Float[Array, " N"]
+    bary: tuple
+    z_ndc: Float[Array, " N"] | None
     inside: Bool[Array, " N"]
-    signed_dist2: Float[Array, " N"]
+    signed_dist2: Float[Array, " N"] | None
 
 
-def _segment_dist2(p, a, b):
-    """Squared distance from points `p` [N,2] to segments `a→b` [N,2] (zero-length safe)."""
-    e = b - a
-    len2 = jnp.sum(e * e, axis=-1)
-    t = jnp.clip(safe_divide(jnp.sum((p - a) * e, axis=-1), len2), 0, 1)
-    q = a + t[:, None] * e - p
-    return jnp.sum(q * q, axis=-1)
+def _segment_dist2(px, py, ax, ay, bx, by):
+    """Squared distance from points `p` to segments `a→b` (zero-length safe), row-wise."""
+    ex, ey = bx - ax, by - ay
+    dx, dy = px - ax, py - ay
+    t = safe_divide(dx * ex + dy * ey, ex * ex + ey * ey)
+    t = clamp(t, 0, 1)
+    qx, qy = t * ex - dx, t * ey - dy
+    return qx * qx + qy * qy
 
 
 def make_fragments(
     tris: Triangles,
     tri: Int[Array, " N"],
-    p: Float[Array, "N 2"],
+    px: Float[Array, " N"],
+    py: Float[Array, " N"],
     inside: Bool[Array, " N"],
-    with_distance: bool,
+    *,
+    distance: bool = False,
+    ndc_depth: bool = False,
+    clamp_outside: bool = True,
 ) -> Fragments:
-    """Recompute the fragment geometry of triangles `tri` at window points `p`.
+    """Recompute the fragment geometry of triangles `tri` at window points `(px, py)`.
 
-    `inside` is the (discrete) coverage decision from visibility; it selects between the
-    interior barycentrics and the clamped ones used for soft-edge pixels outside the triangle.
-    With `with_distance=False` (hard rendering) the distance is not computed (zeros).
+    `inside` is the (discrete) coverage decision from visibility; with `clamp_outside` it selects
+    between the interior barycentrics and the ones clamped onto the simplex used for soft-edge
+    pixels outside the triangle (SoftRas does the same). `distance` / `ndc_depth` also compute
+    `signed_dist2` / `z_ndc`.
     """
-    xy = tris.xy[tri]
+    x = gather_corners(tris.x, tri)
+    y = gather_corners(tris.y, tri)
     area2 = tris.area2[tri]
-    lam = safe_divide(edge_functions(xy, p), area2[:, None])  # screen-space barycentrics
-    # Outside the triangle (soft edges) interpolate at the nearest point's barycentrics,
-    # approximated by clamping to the simplex (SoftRas does the same).
-    lam_c = jnp.maximum(lam, 0)
-    lam_c = safe_divide(lam_c, jnp.sum(lam_c, axis=-1, keepdims=True))
-    lam = jnp.where(inside[:, None], lam, lam_c)
-    z_ndc = jnp.sum(lam * tris.z[tri], axis=-1)
-    q = safe_divide(lam, tris.w[tri])
-    b_sub = safe_divide(q, jnp.sum(q, axis=-1, keepdims=True))
-    bary = jnp.sum(b_sub[:, :, None] * tris.weights[tri], axis=1)  # no tiny batched dots
-    if with_distance:
-        d2 = jnp.minimum(
-            jnp.minimum(_segment_dist2(p, xy[:, 0], xy[:, 1]), _segment_dist2(p, xy[:, 1], xy[:, 2])),
-            _segment_dist2(p, xy[:, 2], xy[:, 0]),
-        )
+    lam = tuple(safe_divide(e, area2) for e in edge_functions(x, y, px, py))
+    if clamp_outside:
+        lc = tuple(ramp(v) for v in lam)
+        total = lc[0] + lc[1] + lc[2]
+        lam = tuple(jnp.where(inside, v, safe_divide(c, total)) for v, c in zip(lam, lc))
+    z_ndc = None
+    if ndc_depth:
+        z = gather_corners(tris.z, tri)
+        z_ndc = lam[0] * z[0] + lam[1] * z[1] + lam[2] * z[2]
+    w = gather_corners(tris.w, tri)
+    q = tuple(v / wk for v, wk in zip(lam, w))  # w > 0 on every valid triangle
+    qs = q[0] + q[1] + q[2]
+    bary = tuple(safe_divide(v, qs) for v in q)
+    signed = None
+    if distance:
+        d2 = None
+        for i in range(3):
+            j = (i + 1) % 3
+            s = _segment_dist2(px, py, x[i], y[i], x[j], y[j])
+            # A select, not jnp.minimum (see `diffrast._numerics.ramp`): where the nearest
+            # point is a vertex, two edges tie exactly, and minimum's derivative rule, which
+            # compares each operand with the result, lost the tangent when XLA recomputed an
+            # operand with other rounding (wrong jacfwd/jacrev, caught by
+            # tests/test_render.py::test_jacfwd_equals_jacrev). Both tied edges have the same
+            # derivative, so picking either is exact.
+            d2 = s if d2 is None else jnp.where(s < d2, s, d2)
         signed = jnp.where(inside, d2, -d2)
-    else:
-        signed = jnp.zeros_like(z_ndc)
-    return Fragments(face=tri // 2, bary=bary, z_ndc=z_ndc, inside=inside, signed_dist2=signed)
+    num_faces = tris.valid.shape[0] // 2
+    face = jnp.where(tri >= num_faces, tri - num_faces, tri)
+    return Fragments(tri=tri, face=face, bary=bary, z_ndc=z_ndc, inside=inside, signed_dist2=signed)
 
 
-def interpolate(
-    attributes: Float[Array, "V C"], faces: Int[Array, "F 3"], frags: Fragments
-) -> Float[Array, "N C"]:
-    """Interpolate per-vertex `attributes` at the fragments (perspective-correct)."""
-    corner = attributes[faces[frags.face]]  # [N, 3, C]
-    return jnp.sum(frags.bary[:, :, None] * corner, axis=1)
+def corner_values(tris: Triangles, faces: Int[Array, "F 3"], values: Float[Array, "V C"]
+                  ) -> tuple:
+    """Per-vertex `values` at each sub-triangle's corners (differentiable).
+
+    Returns `corners[c][k]`: channel `c` at corner `k`, a Float[T] row (nested tuples, so that
+    reverse mode accumulates rows instead of padded copies of a stacked array).
+    """
+    return face_corner_values(tris, values[faces])
+
+
+def face_corner_values(tris: Triangles, corners: Float[Array, "F 3 C"]) -> tuple:
+    """Per-face-corner values (`[F, 3, C]`) mapped to the sub-triangles' corners."""
+    wts = tris.weights  # [k][i]
+    out = []
+    for c in range(corners.shape[-1]):
+        orig = [both_slots(corners[:, i, c]) for i in range(3)]
+        out.append(tuple(wts[k][0] * orig[0] + wts[k][1] * orig[1] + wts[k][2] * orig[2]
+                         for k in range(3)))
+    return tuple(out)
+
+
+def per_triangle(values: Float[Array, "F C"]) -> tuple:
+    """Per-face values copied to both sub-triangles of each face: a tuple of `C` Float[T]."""
+    return tuple(both_slots(values[:, c]) for c in range(values.shape[-1]))
+
+
+def interpolate(corners: tuple, frags: Fragments, stacked: bool = False) -> tuple:
+    """Interpolate corner values (from `corner_values`) at the fragments, perspective-correct.
+
+    Returns one Float[N] row per channel. `stacked` passes the rows through one stacked array,
+    which only changes how XLA:CPU fuses the code around it: inside the soft renderer's
+    rematerialised scan it keeps the backward pass 2.8x faster (it stops XLA from fusing the
+    whole per-pair derivative into a few huge, slow loops); elsewhere it costs padded copies.
+    """
+    b0, b1, b2 = frags.bary
+    out = []
+    for channel in corners:
+        v = gather_corners(channel, frags.tri)
+        out.append(b0 * v[0] + b1 * v[1] + b2 * v[2])
+    return tuple(jnp.stack(out)) if stacked else tuple(out)
+
+
+def gather_triangle(values: tuple, frags: Fragments) -> tuple:
+    """Per-triangle values (from `per_triangle`) at the fragments: one Float[N] per channel."""
+    return tuple(v[frags.tri] for v in values)
 
 
 def select(mask: Bool[Array, " N"], x: Array, fill=0) -> Array:

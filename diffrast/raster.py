@@ -21,33 +21,48 @@ centre at window `(col + 0.5, H − row − 0.5)`.
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .clip import clip_near
+from .clip import clip_near_rows
 
 
 class Triangles(eqx.Module):
-    """Window-space sub-triangles (`T = 2F`; slot `t` belongs to original face `t // 2`).
+    """Window-space sub-triangles (`T = 2F`): slot `t = s·F + f` is sub-triangle `s` of face `f`.
 
-    **Fields:** `xy` Float[T 3 2] window coordinates, `z` Float[T 3] NDC depth,
-    `w` Float[T 3] clip w (1 for orthographic), `weights` Float[T 3 3] barycentric weights of
-    each sub-triangle vertex over the original face, `area2` Float[T] twice the signed window
-    area (> 0 for counter-clockwise = front-facing), `valid` Bool[T].
+    Structure of arrays: `x`, `y`, `z`, `w` are 3-tuples of `[T]` rows, one per vertex `k`
+    (tuples, not `[3, T]` arrays: slicing a stacked array differentiates into padded copies).
+    (Sub-triangle-major, not interleaved: copying per-face values to both slots is then a
+    concatenation, whose derivative is two slices — an interleaving repeat differentiates
+    into a reduction over an axis of 2, which XLA:CPU runs very slowly.)
+
+    **Fields:** `x`, `y` window coordinates, `z` NDC depth, `w` clip w (1 for orthographic),
+    each a 3-tuple of Float[T]; `weights[k][i]` (Float[T]) is the
+    barycentric weight of original face vertex `i` in sub-triangle vertex `k`, `area2`
+    Float[T] twice the signed window area (> 0 for counter-clockwise = front-facing),
+    `valid` Bool[T].
     """
 
-    xy: Float[Array, "T 3 2"]
-    z: Float[Array, "T 3"]
-    w: Float[Array, "T 3"]
-    weights: Float[Array, "T 3 3"]
+    x: tuple
+    y: tuple
+    z: tuple
+    w: tuple
+    weights: tuple
     area2: Float[Array, " T"]
     valid: Bool[Array, " T"]
 
     @property
     def face(self) -> Int[Array, " T"]:
-        return jnp.arange(self.valid.shape[0], dtype=jnp.int32) // 2
+        return jnp.arange(self.valid.shape[0], dtype=jnp.int32) % (self.valid.shape[0] // 2)
+
+
+def both_slots(x: Array) -> Array:
+    """Per-face values `[..., F]` copied to both sub-triangle slots: `[..., 2F]`."""
+    return jnp.concatenate([x, x], axis=-1)
 
 
 def setup_triangles(
@@ -59,24 +74,27 @@ def setup_triangles(
 ) -> Triangles:
     """Clip, divide and map to the window every face (differentiable in `clip_vertices`)."""
     cf = clip_vertices[faces]  # [F, 3, 4]
-    weights, clip_valid = clip_near(cf)
-    sub = jnp.sum(weights[..., None] * cf[:, None, None, :, :], axis=-2).reshape(-1, 3, 4)
-    weights = weights.reshape(-1, 3, 3)
-    clip_valid = clip_valid.reshape(-1)
-    w = sub[..., 3]
-    w_ok = jnp.all(jax.lax.stop_gradient(w) > 0, axis=-1)
-    w_safe = jnp.where(w_ok[:, None], w, 1)
-    ndc = sub[..., :3] / w_safe[..., None]
-    x = (ndc[..., 0] + 1) * (width / 2)
-    y = (ndc[..., 1] + 1) * (height / 2)
-    xy = jnp.stack([x, y], axis=-1)
-    z = ndc[..., 2]
-    area2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
+    first, second, clip_valid = clip_near_rows([cf[:, i, 2] + cf[:, i, 3] for i in range(3)])
+    wts = [[jnp.concatenate([first[k][i], second[k][i]]) for i in range(3)] for k in range(3)]
+    corner = [[both_slots(cf[:, i, c]) for c in range(4)] for i in range(3)]  # [i][c]: [T]
+    # Sub-triangle vertex k, clip component c: sum_i weights[k, i] * corner[i][c], row-wise.
+    sub = [[wts[k][0] * corner[0][c] + wts[k][1] * corner[1][c] + wts[k][2] * corner[2][c]
+            for c in range(4)] for k in range(3)]
+    clip_valid = jnp.concatenate(clip_valid)
+    wts = tuple(tuple(row) for row in wts)
+    w = [sub[k][3] for k in range(3)]
+    w_ok = functools.reduce(jnp.logical_and, [jax.lax.stop_gradient(wk) > 0 for wk in w])
+    w_safe = tuple(jnp.where(w_ok, wk, 1) for wk in w)
+    x = tuple((sub[k][0] / w_safe[k] + 1) * (width / 2) for k in range(3))
+    y = tuple((sub[k][1] / w_safe[k] + 1) * (height / 2) for k in range(3))
+    z = tuple(sub[k][2] / w_safe[k] for k in range(3))
+    area2 = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
     a2 = jax.lax.stop_gradient(area2)
-    valid = clip_valid & w_ok & (a2 != 0) & ~jnp.all(jax.lax.stop_gradient(z) > 1, axis=-1)
+    beyond_far = functools.reduce(jnp.logical_and, [jax.lax.stop_gradient(zk) > 1 for zk in z])
+    valid = clip_valid & w_ok & (a2 != 0) & ~beyond_far
     if cull_backfaces:
         valid = valid & (a2 > 0)
-    return Triangles(xy=xy, z=z, w=w_safe, weights=weights, area2=area2, valid=valid)
+    return Triangles(x=x, y=y, z=z, w=w_safe, weights=wts, area2=area2, valid=valid)
 
 
 class Bounds(eqx.Module):
@@ -94,15 +112,18 @@ class Bounds(eqx.Module):
 
 def pixel_bounds(tris: Triangles, width: int, height: int, radius_px) -> Bounds:
     """Pixels whose centre lies within `radius_px` of each valid triangle's bounding box."""
-    xy = jax.lax.stop_gradient(tris.xy)
+    x = jax.lax.stop_gradient(tris.x)
+    y = jax.lax.stop_gradient(tris.y)
     r = jax.lax.stop_gradient(radius_px)
-    lo = jnp.min(xy, axis=1) - r
-    hi = jnp.max(xy, axis=1) + r
+    lo = (jnp.minimum(jnp.minimum(x[0], x[1]), x[2]) - r,
+          jnp.minimum(jnp.minimum(y[0], y[1]), y[2]) - r)
+    hi = (jnp.maximum(jnp.maximum(x[0], x[1]), x[2]) + r,
+          jnp.maximum(jnp.maximum(y[0], y[1]), y[2]) + r)
     # Column c has its centre at x = c + 0.5; window row j at y = j + 0.5; image row = H-1-j.
-    c_lo = jnp.ceil(jnp.clip(lo[:, 0] - 0.5, -1, width))
-    c_hi = jnp.floor(jnp.clip(hi[:, 0] - 0.5, -1, width))
-    j_lo = jnp.ceil(jnp.clip(lo[:, 1] - 0.5, -1, height))
-    j_hi = jnp.floor(jnp.clip(hi[:, 1] - 0.5, -1, height))
+    c_lo = jnp.ceil(jnp.clip(lo[0] - 0.5, -1, width))
+    c_hi = jnp.floor(jnp.clip(hi[0] - 0.5, -1, width))
+    j_lo = jnp.ceil(jnp.clip(lo[1] - 0.5, -1, height))
+    j_hi = jnp.floor(jnp.clip(hi[1] - 0.5, -1, height))
     c_lo = jnp.maximum(c_lo, 0).astype(jnp.int32)
     c_hi = jnp.minimum(c_hi, width - 1).astype(jnp.int32)
     j_lo = jnp.maximum(j_lo, 0).astype(jnp.int32)
@@ -116,7 +137,8 @@ class Slots(eqx.Module):
     """Fragment slots: slot `k` pairs triangle `tri[k]` with image pixel `pixel[k]`.
 
     `pixel = row · W + col`; unused slots have `valid = False` (and `pixel = P`, a dump index
-    that scatters drop). `needed` is the number of slots the boxes asked for (a float, so a
+    that scatters drop). Slots are filled from the front: only the first `used` can be
+    valid, so chunks beyond it are skipped. `needed` is the number of slots the boxes asked for (a float, so a
     count beyond the int32 range is still reported), `overflow` whether it exceeded capacity.
     """
 
@@ -125,6 +147,7 @@ class Slots(eqx.Module):
     row: Int[Array, " C"]
     col: Int[Array, " C"]
     valid: Bool[Array, " C"]
+    used: Int[Array, ""]
     needed: Float[Array, ""]
     overflow: Bool[Array, ""]
 
@@ -149,40 +172,51 @@ def expand_fragments(bounds: Bounds, width: int, height: int, capacity: int) -> 
     col = bounds.col0[tri] + local % cols
     valid = valid & (row < height) & (col < width)
     pixel = jnp.where(valid, row * width + col, width * height)
-    return Slots(tri=tri, pixel=pixel, row=row, col=col, valid=valid, needed=needed,
+    used = jnp.minimum(total, capacity).astype(jnp.int32)
+    return Slots(tri=tri, pixel=pixel, row=row, col=col, valid=valid, used=used, needed=needed,
                  overflow=needed > capacity)
 
 
 def pixel_centres(row: Int[Array, " N"], col: Int[Array, " N"], height: int, dtype):
-    """Window coordinates of image pixels `(row, col)`: `(col + 0.5, H − row − 0.5)`."""
-    return jnp.stack([col.astype(dtype) + 0.5, (height - row).astype(dtype) - 0.5], axis=-1)
+    """Window coordinates `(x, y)` of image pixels `(row, col)`: `(col + 0.5, H − row − 0.5)`."""
+    return col.astype(dtype) + 0.5, (height - row).astype(dtype) - 0.5
 
 
-def edge_functions(xy: Float[Array, "N 3 2"], p: Float[Array, "N 2"]) -> Float[Array, "N 3"]:
+def gather_corners(a: tuple, tri: Int[Array, " N"]) -> tuple:
+    """`(a[0][tri], a[1][tri], a[2][tri])`: one corner quantity of the triangles `tri`."""
+    return a[0][tri], a[1][tri], a[2][tri]
+
+
+def edge_functions(x: tuple, y: tuple, px: Float[Array, " N"], py: Float[Array, " N"]) -> tuple:
     """`E_i(p)`: twice the signed area of `(v_{i+1}, v_{i+2}, p)`; `Σ E_i = area2`.
 
-    `E_i / area2` are the screen-space barycentric coordinates of `p`.
+    `x`, `y` are the vertices' window coordinates as 3-tuples of `[N]` arrays (one triangle
+    per point). `E_i / area2` are the screen-space barycentric coordinates of `p`.
     """
-    a = jnp.roll(xy, -1, axis=1)  # v_{i+1}
-    b = jnp.roll(xy, -2, axis=1)  # v_{i+2}
-    d = p[:, None, :] - a
-    e = b - a
-    return e[..., 0] * d[..., 1] - e[..., 1] * d[..., 0]
+    out = []
+    for i in range(3):
+        a, b = (i + 1) % 3, (i + 2) % 3
+        out.append((x[b] - x[a]) * (py - y[a]) - (y[b] - y[a]) * (px - x[a]))
+    return tuple(out)
 
 
-def covers(xy: Float[Array, "N 3 2"], area2: Float[Array, " N"], p: Float[Array, "N 2"]):
+def covers(x: tuple, y: tuple, area2: Float[Array, " N"], px, py):
     """Pixel-centre coverage with a top-left fill rule (either winding).
 
     Returns `(covered, edges)` with `edges` the edge functions of `edge_functions`.
     """
-    e = edge_functions(xy, p)
-    s = jnp.sign(area2)[:, None]
-    es = e * s
-    a = jnp.roll(xy, -1, axis=1)
-    b = jnp.roll(xy, -2, axis=1)
-    d = (b - a) * s[..., None]  # edge directions in counter-clockwise orientation
-    # Interior is to the left of a CCW edge (y up): "top" edges run towards −x, "left" edges
-    # towards −y. Exactly one of two opposite directed edges satisfies this.
-    owned = (d[..., 1] < 0) | ((d[..., 1] == 0) & (d[..., 0] < 0))
-    inside = (es > 0) | ((es == 0) & owned)
-    return jnp.all(inside, axis=-1), e
+    e = edge_functions(x, y, px, py)
+    s = jnp.sign(area2)
+    covered = None
+    for i in range(3):
+        a, b = (i + 1) % 3, (i + 2) % 3
+        # Edge direction in counter-clockwise orientation. Interior is to the left of a CCW
+        # edge (y up): "top" edges run towards −x, "left" edges towards −y. Exactly one of two
+        # opposite directed edges satisfies this.
+        dx = (x[b] - x[a]) * s
+        dy = (y[b] - y[a]) * s
+        owned = (dy < 0) | ((dy == 0) & (dx < 0))
+        es = e[i] * s
+        inside = (es > 0) | ((es == 0) & owned)
+        covered = inside if covered is None else covered & inside
+    return covered, e

@@ -239,8 +239,9 @@ def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -
     radius = _radius_px(settings, width, height)
     slots = expand_fragments(pixel_bounds(tris, width, height, radius), width, height, capacity)
     surface = prepare_surface(scene.mesh, scene.model, cam, scene.material, scene.lights,
-                              settings.shading, two_sided=not cull)
-    background = settings.background.astype(tris.xy.dtype)
+                              settings.shading, two_sided=not cull, tris=tris,
+                              stacked=settings.mode == "soft")
+    background = settings.background.astype(tris.area2.dtype)
     if settings.mode == "hard":
         winner = zbuffer(tris, slots, width, height, chunk)
         rgb, alpha, depth, normal, face = hard_blend(tris, winner, surface, scene.material,

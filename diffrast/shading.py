@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._numerics import as_float, safe_norm, safe_normalize, safe_pow
+from . import _vec as V
+from ._numerics import as_float, clamp, ramp, safe_normalize, safe_pow
 
 SPECULAR_MODELS = ("blinn", "phong")
 
@@ -125,10 +126,6 @@ def check_lights(lights) -> tuple:
     return lights
 
 
-def _dot(a: Array, b: Array) -> Array:
-    return jnp.sum(a * b, axis=-1)
-
-
 def illuminate(
     points: Float[Array, "N 3"],
     normals: Float[Array, "N 3"],
@@ -142,39 +139,47 @@ def illuminate(
     `normals` need not be unit length (they are normalised here); `eye` is the world-space
     centre of projection. Returns clamped linear RGB, shape `[N, 3]`.
     """
-    n = safe_normalize(normals)
-    e = safe_normalize(eye - points)
-    dtype = points.dtype
-    ambient = jnp.zeros((3,), dtype)
-    diffuse = jnp.zeros(points.shape, dtype)
-    specular = jnp.zeros(points.shape, dtype)
+    return V.stack(illuminate_vec(V.unstack(points), V.unstack(normals), eye, V.unstack(c_obj),
+                                  material, lights))
+
+
+def illuminate_vec(points: V.Vec3, normals: V.Vec3, eye: Float[Array, "3"], c_obj: V.Vec3,
+                   material: Material, lights) -> V.Vec3:
+    """`illuminate` on component-wise vectors (`diffrast._vec`), the form the renderer uses."""
+    n = V.normalize(normals)
+    e = V.normalize(V.sub(V.const(eye), points))
+    zero = jnp.zeros_like(points[0])
+    ambient = jnp.zeros((3,), points[0].dtype)
+    diffuse = (zero, zero, zero)
+    specular = (zero, zero, zero)
     for light in check_lights(lights):
-        rgb = light.color * light.intensity
+        rgb = V.const(light.color * light.intensity)
         if isinstance(light, AmbientLight):
-            ambient = ambient + rgb
+            ambient = ambient + light.color * light.intensity
             continue
         if isinstance(light, PointLight):
-            to_light = light.position - points
-            l_vec = safe_normalize(to_light)
-            d = safe_norm(to_light)
+            to_light = V.sub(V.const(light.position), points)
+            l_vec = V.normalize(to_light)
+            d = V.norm(to_light)
             c, lin, q = light.attenuation[0], light.attenuation[1], light.attenuation[2]
             att = 1 / (c + lin * d + q * d * d)
         else:
-            l_vec = jnp.broadcast_to(safe_normalize(light.direction), points.shape)
-            att = jnp.ones(points.shape[:-1], dtype)
-        n_dot_l = _dot(n, l_vec)
+            l_vec = V.const(safe_normalize(light.direction))
+            att = 1.0
+        n_dot_l = V.dot(n, l_vec)
         lit = n_dot_l > 0
         if material.specular == "blinn":
-            h = safe_normalize(l_vec + e)
-            cos_spec = _dot(h, n)
+            h = V.normalize(V.add(l_vec, e))
+            cos_spec = V.dot(h, n)
         else:
-            r = 2 * n * n_dot_l[..., None] - l_vec
-            cos_spec = _dot(e, r)
+            r = V.sub(V.scale(n, 2 * n_dot_l), l_vec)
+            cos_spec = V.dot(e, r)
         spec = jnp.where(lit, safe_pow(cos_spec, material.shininess), 0)
-        diffuse = diffuse + (material.kd * jnp.maximum(n_dot_l, 0) * att)[..., None] * rgb
-        specular = specular + (material.ks * spec * att)[..., None] * rgb
-    color = c_obj * (material.ka * ambient + diffuse) + specular
-    return jnp.clip(color, 0, 1)
+        diffuse = V.add(diffuse, V.scale(rgb, material.kd * ramp(n_dot_l) * att))
+        specular = V.add(specular, V.scale(rgb, material.ks * spec * att))
+    amb = V.const(material.ka * ambient)
+    color = V.add(V.mul(c_obj, V.add(amb, diffuse)), specular)
+    return tuple(clamp(ci, 0, 1) for ci in color)
 
 
 def sample_texture(texture: Float[Array, "Ht Wt 3"], uv: Float[Array, "N 2"]) -> Float[Array, "N 3"]:

@@ -16,37 +16,43 @@ with the normal turned towards the viewer (two-sided lighting).
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from . import _vec as V
 from . import transforms as tf
 from ._numerics import safe_normalize
-from .fragments import Fragments, interpolate
+from .fragments import Fragments, corner_values, gather_triangle, interpolate, per_triangle
 from .mesh import face_normals, vertex_normals
-from .shading import Material, illuminate, sample_texture
+from .raster import Triangles
+from .shading import Material, illuminate, illuminate_vec, sample_texture
 
 SHADING_MODES = ("flat", "gouraud", "phong")
 
 
 class Surface(eqx.Module):
-    """Everything a fragment's colour depends on, in world space.
+    """Everything a fragment's colour depends on, in world space, per sub-triangle corner.
 
-    `c_obj` is per-vertex `C_obj` (vertex colours, else the material colour); `lit` holds the
-    pre-lit colours for flat (`[F 3]`) and Gouraud (`[V 3]`) shading, `None` for Phong.
+    Corner values are nested tuples `[c][k]` of Float[T] rows (`diffrast.fragments.
+    corner_values`), per-triangle values tuples `[c]` of rows (`per_triangle`). `color` is
+    `C_obj` at the corners (None: the material colour everywhere); `lit` holds the pre-lit
+    colours, per triangle for flat and per corner for Gouraud shading, None for Phong.
     """
 
-    faces: Int[Array, "F 3"]
-    world: Float[Array, "V 3"]
-    view_depth: Float[Array, " V"]
-    normals: Float[Array, "V 3"]
-    face_normals: Float[Array, "F 3"]
-    c_obj: Float[Array, "V 3"]
-    uvs: Float[Array, "V 2"] | None
+    view_depth: tuple
+    position: tuple | None
+    normal: tuple | None
+    color: tuple | None
+    uv: tuple | None
     texture: Float[Array, "Ht Wt 3"] | None
+    face_normal: tuple | None
+    centroid: tuple | None
     eye: Float[Array, "3"]
-    lit: Float[Array, "_ 3"] | None
+    lit: tuple | None
     shading: str = eqx.field(static=True)
     two_sided: bool = eqx.field(static=True)
+    stacked: bool = eqx.field(static=True, default=False)  # see fragments.interpolate
 
 
 def _towards_eye(normals, points, eye):
@@ -54,74 +60,102 @@ def _towards_eye(normals, points, eye):
     return jnp.where(facing < 0, -normals, normals)
 
 
+def _towards_eye_vec(normal: V.Vec3, point: V.Vec3, eye) -> V.Vec3:
+    facing = V.dot(normal, V.sub(V.const(eye), point))
+    return V.where(facing < 0, V.scale(normal, -1.0), normal)
+
+
 def prepare_surface(mesh, model, camera, material: Material, lights, shading: str,
-                    two_sided: bool) -> Surface:
+                    two_sided: bool, tris: Triangles, stacked: bool = False) -> Surface:
     """World-space geometry and (for flat/Gouraud) the lit colours, differentiably."""
     if shading not in SHADING_MODES:
         raise ValueError(f"shading must be one of {SHADING_MODES}; got {shading!r}")
+    faces = mesh.faces
     world = tf.transform_points(model, mesh.vertices)
     view_depth = -tf.transform_points(camera.view, world)[:, 2]
+    eye = camera.eye
+    dtype = world.dtype
+    textured = mesh.texture is not None and mesh.uvs is not None
+    depth_c = corner_values(tris, faces, view_depth[:, None])
+    fields = dict(view_depth=depth_c, position=None, normal=None, color=None, uv=None,
+                  texture=None, face_normal=None, centroid=None, eye=eye, lit=None,
+                  shading=shading, two_sided=two_sided, stacked=stacked)
+    if shading == "flat":
+        fn = face_normals(world, faces)
+        centroid = jnp.mean(world[faces], axis=1)
+        if textured:
+            col = sample_texture(mesh.texture, jnp.mean(mesh.uvs[faces], axis=1))
+        elif mesh.colors is not None:
+            col = jnp.mean(mesh.colors.astype(dtype)[faces], axis=1)
+        else:
+            col = jnp.broadcast_to(material.color.astype(dtype), fn.shape)
+        n = _towards_eye(fn, centroid, eye) if two_sided else fn
+        fields.update(lit=per_triangle(illuminate(centroid, n, eye, col, material, lights)),
+                      face_normal=per_triangle(fn), centroid=per_triangle(centroid))
+        return Surface(**fields)
     if mesh.normals is None:
-        obj_normals = vertex_normals(mesh.vertices, mesh.faces)
+        obj_normals = vertex_normals(mesh.vertices, faces)
     else:
         obj_normals = mesh.normals
     normals = safe_normalize(obj_normals @ tf.normal_matrix(model).T)
-    fn = face_normals(world, mesh.faces)
-    eye = camera.eye
-    dtype = world.dtype
-    if mesh.colors is not None:
-        c_obj = mesh.colors.astype(dtype)
-    else:
-        c_obj = jnp.broadcast_to(material.color.astype(dtype), world.shape)
-    textured = mesh.texture is not None and mesh.uvs is not None
-    lit = None
-    if shading == "flat":
-        corners = world[mesh.faces]
-        centroid = jnp.mean(corners, axis=1)
+    fields.update(normal=corner_values(tris, faces, normals))
+    if shading == "gouraud":
         if textured:
-            col = sample_texture(mesh.texture, jnp.mean(mesh.uvs[mesh.faces], axis=1))
+            col = sample_texture(mesh.texture, mesh.uvs)
+        elif mesh.colors is not None:
+            col = mesh.colors.astype(dtype)
         else:
-            col = jnp.mean(c_obj[mesh.faces], axis=1)
-        n = _towards_eye(fn, centroid, eye) if two_sided else fn
-        lit = illuminate(centroid, n, eye, col, material, lights)
-    elif shading == "gouraud":
-        col = sample_texture(mesh.texture, mesh.uvs) if textured else c_obj
+            col = jnp.broadcast_to(material.color.astype(dtype), world.shape)
         n = _towards_eye(normals, world, eye) if two_sided else normals
         lit = illuminate(world, n, eye, col, material, lights)
-    return Surface(faces=mesh.faces, world=world, view_depth=view_depth, normals=normals,
-                   face_normals=fn, c_obj=c_obj, uvs=mesh.uvs if textured else None,
-                   texture=mesh.texture if textured else None, eye=eye, lit=lit,
-                   shading=shading, two_sided=two_sided)
+        fields.update(lit=corner_values(tris, faces, lit))
+        if two_sided:
+            fields.update(position=corner_values(tris, faces, world))
+        return Surface(**fields)
+    fields.update(position=corner_values(tris, faces, world))
+    if textured:
+        fields.update(uv=corner_values(tris, faces, mesh.uvs), texture=mesh.texture)
+    elif mesh.colors is not None:
+        fields.update(color=corner_values(tris, faces, mesh.colors.astype(dtype)))
+    return Surface(**fields)
 
 
 def fragment_depth(surface: Surface, frags: Fragments) -> Float[Array, " N"]:
     """Eye-space depth (distance along the viewing direction, > 0 in front of the camera)."""
-    return interpolate(surface.view_depth[:, None], surface.faces, frags)[:, 0]
+    return interpolate(surface.view_depth, frags, surface.stacked)[0]
 
 
 def shade(surface: Surface, frags: Fragments, material: Material, lights):
-    """`(rgb [N 3], normal [N 3], depth [N])` of fragments; normal = world shading normal."""
+    """`(rgb, normal, depth)` of fragments: `Vec3`s of `[N]` rows and `[N]`; normal = world
+    shading normal."""
     depth = fragment_depth(surface, frags)
     if surface.shading == "flat":
-        rgb = surface.lit[frags.face]
-        normal = surface.face_normals[frags.face]
+        rgb = tuple(gather_triangle(surface.lit, frags))
+        normal = tuple(gather_triangle(surface.face_normal, frags))
         if surface.two_sided:
-            centroid = jnp.mean(surface.world[surface.faces[frags.face]], axis=1)
-            normal = _towards_eye(normal, centroid, surface.eye)
+            centroid = tuple(gather_triangle(surface.centroid, frags))
+            normal = _towards_eye_vec(normal, centroid, surface.eye)
         return rgb, normal, depth
-    normal = safe_normalize(interpolate(surface.normals, surface.faces, frags))
+    normal = V.normalize(tuple(interpolate(surface.normal, frags, surface.stacked)))
     if surface.shading == "gouraud":
-        rgb = interpolate(surface.lit, surface.faces, frags)
+        rgb = tuple(interpolate(surface.lit, frags, surface.stacked))
         if surface.two_sided:
-            p = interpolate(surface.world, surface.faces, frags)
-            normal = _towards_eye(normal, p, surface.eye)
+            p = tuple(interpolate(surface.position, frags, surface.stacked))
+            normal = _towards_eye_vec(normal, p, surface.eye)
         return rgb, normal, depth
-    p = interpolate(surface.world, surface.faces, frags)
+    p = tuple(interpolate(surface.position, frags, surface.stacked))
     if surface.two_sided:
-        normal = _towards_eye(normal, p, surface.eye)
+        normal = _towards_eye_vec(normal, p, surface.eye)
+    # Materialise the interpolated geometry: otherwise XLA:CPU fuses it into every use in
+    # the lighting (per light, per channel) and recomputes it there — measured 12x slower.
+    p, normal, depth = jax.lax.optimization_barrier((p, normal, depth))
     if surface.texture is not None:
-        c_obj = sample_texture(surface.texture, interpolate(surface.uvs, surface.faces, frags))
+        uv = interpolate(surface.uv, frags)
+        c_obj = V.unstack(sample_texture(surface.texture, jnp.stack(uv, axis=-1)))
+    elif surface.color is not None:
+        c_obj = tuple(interpolate(surface.color, frags, surface.stacked))
     else:
-        c_obj = interpolate(surface.c_obj, surface.faces, frags)
-    rgb = illuminate(p, normal, surface.eye, c_obj, material, lights)
-    return rgb, normal, depth
+        c_obj = V.const(material.color.astype(depth.dtype))
+    rgb = illuminate_vec(p, normal, surface.eye, c_obj, material, lights)
+    rgb = tuple(jnp.broadcast_to(c, depth.shape) for c in rgb)
+    return jax.lax.optimization_barrier((rgb, normal, depth))

@@ -19,12 +19,36 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .fragments import make_fragments
-from .raster import Slots, Triangles, covers, pixel_centres
+from .raster import Slots, Triangles, covers, gather_corners, pixel_centres
 
 
 def chunked(x: Array, chunk: int) -> Array:
     """Reshape a `[C, ...]` slot array to `[C // chunk, chunk, ...]`."""
     return x.reshape((x.shape[0] // chunk, chunk) + x.shape[1:])
+
+
+def chunk_starts(slots: Slots, chunk: int) -> Int[Array, " K"]:
+    """First slot index of every chunk (for skipping chunks past `slots.used`)."""
+    return jnp.arange(0, slots.tri.shape[0], chunk, dtype=jnp.int32)
+
+
+def skip_unused(body, used):
+    """Wrap a scan body `(carry, (start, x)) -> (carry, y)` so that chunks starting at or past
+    `used` return the carry unchanged (and zeros for `y`) without doing the work.
+
+    Slots are filled from the front, so these chunks hold no valid slot; the planned capacity
+    margin then costs memory, not time (under `vmap` the cond becomes a select and both
+    branches run, which is still correct).
+    """
+    def wrapped(carry, xs):
+        start, x = xs
+        out_shape = jax.eval_shape(body, carry, x)[1]
+
+        def skip(c, _):
+            return c, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), out_shape)
+
+        return jax.lax.cond(start < used, body, skip, carry, x)
+    return wrapped
 
 
 def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
@@ -35,12 +59,14 @@ def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
     num_tris = tris.valid.shape[0]
     xs = (chunked(slots.tri, chunk), chunked(slots.row, chunk), chunked(slots.col, chunk),
           chunked(slots.pixel, chunk), chunked(slots.valid, chunk))
-    dtype = tris.xy.dtype
+    dtype = tris.area2.dtype
 
     def depth_key(tri, row, col, valid):
-        p = pixel_centres(row, col, height, dtype)
-        cov, e = covers(tris.xy[tri], tris.area2[tri], p)
-        z = jnp.sum(e * tris.z[tri], axis=-1) / tris.area2[tri]
+        px, py = pixel_centres(row, col, height, dtype)
+        area2 = tris.area2[tri]
+        cov, e = covers(gather_corners(tris.x, tri), gather_corners(tris.y, tri), area2, px, py)
+        zc = gather_corners(tris.z, tri)
+        z = (e[0] * zc[0] + e[1] * zc[1] + e[2] * zc[2]) / area2
         ok = valid & cov & (z >= -1) & (z <= 1)
         return jnp.where(ok, z, jnp.inf)
 
@@ -50,16 +76,23 @@ def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
         return zbuf.at[pixel].min(key, mode="drop"), key
 
     zbuf0 = jnp.full((num_pixels,), jnp.inf, dtype)
-    zbuf, keys = jax.lax.scan(pass_depth, zbuf0, xs)
+    starts = chunk_starts(slots, chunk)
+    zbuf, keys = jax.lax.scan(skip_unused(pass_depth, slots.used), zbuf0, (starts, xs))
+
+    num_faces = num_tris // 2
 
     def pass_winner(win, x):
         (tri, _, _, pixel, _), key = x
         best = (key < jnp.inf) & (key == zbuf.at[pixel].get(mode="fill", fill_value=-jnp.inf))
-        return win.at[pixel].min(jnp.where(best, tri, num_tris), mode="drop"), None
+        # Depth ties go to the face drawn first: order by (face, sub-triangle), not by slot.
+        sub, face = jnp.divmod(tri, num_faces)
+        order = jnp.where(best, 2 * face + sub, num_tris)
+        return win.at[pixel].min(order, mode="drop"), None
 
     win0 = jnp.full((num_pixels,), num_tris, jnp.int32)
-    winner, _ = jax.lax.scan(pass_winner, win0, (xs, keys))
-    return winner
+    order, _ = jax.lax.scan(skip_unused(pass_winner, slots.used), win0, (starts, (xs, keys)))
+    face, sub = jnp.divmod(order, 2)
+    return jnp.where(order < num_tris, sub * num_faces + face, num_tris)
 
 
 def soft_candidates(
@@ -80,15 +113,16 @@ def soft_candidates(
     tris = jax.lax.stop_gradient(tris)
     r2 = jax.lax.stop_gradient(radius_px) ** 2
     num_pixels = width * height
-    dtype = tris.xy.dtype
+    dtype = tris.area2.dtype
     xs = (chunked(slots.tri, chunk), chunked(slots.row, chunk), chunked(slots.col, chunk),
           chunked(slots.pixel, chunk), chunked(slots.valid, chunk))
 
     def body(zmax, x):
         tri, row, col, pixel, valid = x
-        p = pixel_centres(row, col, height, dtype)
-        inside, _ = covers(tris.xy[tri], tris.area2[tri], p)
-        frags = make_fragments(tris, tri, p, inside, with_distance=True)
+        px, py = pixel_centres(row, col, height, dtype)
+        inside, _ = covers(gather_corners(tris.x, tri), gather_corners(tris.y, tri),
+                           tris.area2[tri], px, py)
+        frags = make_fragments(tris, tri, px, py, inside, distance=True, ndc_depth=True)
         near_enough = inside | (-frags.signed_dist2 <= r2)
         cand = valid & near_enough & (frags.z_ndc >= -1) & (frags.z_ndc <= 1)
         zn = jax.lax.stop_gradient(depth_of(frags))
@@ -96,5 +130,7 @@ def soft_candidates(
         return zmax, (cand, inside)
 
     zmax0 = jnp.full((num_pixels,), background_depth, dtype)
-    zmax, (cand, inside) = jax.lax.scan(body, jax.lax.stop_gradient(zmax0), xs)
+    zmax, (cand, inside) = jax.lax.scan(skip_unused(body, slots.used),
+                                        jax.lax.stop_gradient(zmax0),
+                                        (chunk_starts(slots, chunk), xs))
     return cand.reshape(-1), inside.reshape(-1), zmax
