@@ -73,10 +73,13 @@ def setup_triangles(
     cull_backfaces: bool,
 ) -> Triangles:
     """Clip, divide and map to the window every face (differentiable in `clip_vertices`)."""
-    cf = clip_vertices[faces]  # [F, 3, 4]
-    first, second, clip_valid = clip_near_rows([cf[:, i, 2] + cf[:, i, 3] for i in range(3)])
+    # cf[i][c]: clip component c of face vertex i, gathered row-wise (a gather of [F, 3, 4]
+    # differentiates into a slow transposing copy).
+    cols = [clip_vertices[:, c] for c in range(4)]
+    cf = [[cols[c][faces[:, i]] for c in range(4)] for i in range(3)]
+    first, second, clip_valid = clip_near_rows([cf[i][2] + cf[i][3] for i in range(3)])
     wts = [[jnp.concatenate([first[k][i], second[k][i]]) for i in range(3)] for k in range(3)]
-    corner = [[both_slots(cf[:, i, c]) for c in range(4)] for i in range(3)]  # [i][c]: [T]
+    corner = [[both_slots(cf[i][c]) for c in range(4)] for i in range(3)]  # [i][c]: [T]
     # Sub-triangle vertex k, clip component c: sum_i weights[k, i] * corner[i][c], row-wise.
     sub = [[wts[k][0] * corner[0][c] + wts[k][1] * corner[1][c] + wts[k][2] * corner[2][c]
             for c in range(4)] for k in range(3)]
