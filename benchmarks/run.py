@@ -1048,7 +1048,6 @@ def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeat
                                tris=rm._triangles(scene, True), stacked=mode == "soft")
 
     cam = build_scene(params, faces_arr, eye, lr, size).camera
-    material = params["material"]
 
     def lights_of(params):
         return build_scene(params, faces_arr, eye, lr, size).lights
@@ -1145,7 +1144,7 @@ def xla_op_profile(fn, args, top: int = 12, calls: int = 3) -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
     events = data["traceEvents"] if isinstance(data, dict) else data
     dur, cnt = collections.Counter(), collections.Counter()
-    skip = ("$", "Pjit", "Common", "ThunkExecutor", "while")
+    skip = ("$", "Pjit", "Common", "ThunkExecutor", "while", "cond")  # containers, not ops
     for e in events:
         if e.get("ph") == "X" and not str(e.get("name", "")).startswith(skip):
             dur[e["name"]] += e.get("dur", 0)
@@ -1244,6 +1243,9 @@ def write_markdown(results: dict, path: str | os.PathLike) -> None:
         lim = "–" if t["target"] is None else f"{t['target']:g} {t['unit']}"
         L.append(f"| {t['description']} | {val} | {lim} | {res} |")
     L += ["", f"PyTorch3D anchor: {PYTORCH3D_CPU_SOURCE}.", ""]
+    analysis = pathlib.Path(__file__).with_name("analysis.md")
+    if analysis.exists():  # hand-written: what dominates each missed target, what would close it
+        L += [analysis.read_text().rstrip(), ""]
     L += ["## All cases", "",
           "Times are min / median over the timed runs, in ms; compile in s; memory in MB "
           "(10^6 bytes); `gl` = Mesa llvmpipe forward (same scene, same run); ratios use the "
@@ -1349,10 +1351,10 @@ def write_markdown(results: dict, path: str | os.PathLike) -> None:
             for which, op in (p.get("xla_ops") or {}).items():
                 if not op.get("top"):
                     continue
-                L += [f"Top XLA ops, full {which} (jax.profiler; total op time "
-                      f"{op['total_ms']:.1f} ms per call):", "",
+                L += [f"Top XLA ops, full {which} (jax.profiler, per call):", "",
                       "| XLA op | ms per call | count per call |", "|---|---|---|"]
-                L += [f"| `{name}` | {ms:.2f} | {n} |" for name, ms, n in op["top"]]
+                L += [f"| `{name}` | {ms:.2f} | {n} |" for name, ms, n in op["top"]
+                      if not name.startswith(("cond", "while"))]  # containers
                 L.append("")
     else:
         L.append("Not profiled (run with `--profile`).")

@@ -141,8 +141,9 @@ class Slots(eqx.Module):
 
     `pixel = row · W + col`; unused slots have `valid = False` (and `pixel = P`, a dump index
     that scatters drop). Slots are filled from the front: only the first `used` can be
-    valid, so chunks beyond it are skipped. `needed` is the number of slots the boxes asked for (a float, so a
-    count beyond the int32 range is still reported), `overflow` whether it exceeded capacity.
+    valid, so chunks beyond it are skipped. `needed` is the number of slots the boxes asked
+    for (a float, so a count beyond the int32 range is still reported), `overflow` whether it
+    exceeded capacity.
     """
 
     tri: Int[Array, " C"]
@@ -181,7 +182,8 @@ def expand_fragments(bounds: Bounds, width: int, height: int, capacity: int) -> 
 
 
 def pixel_centres(row: Int[Array, " N"], col: Int[Array, " N"], height: int, dtype):
-    """Window coordinates `(x, y)` of image pixels `(row, col)`: `(col + 0.5, H − row − 0.5)`."""
+    """Window coordinates `(x, y)` of image pixels `(row, col)`: `(col + 0.5, H − row − 0.5)`.
+    """
     return col.astype(dtype) + 0.5, (height - row).astype(dtype) - 0.5
 
 

@@ -149,13 +149,17 @@ def test_demo(tmp_path, capsys):
     assert cli.main(["demo", "-o", str(folder)]) == 0
     out = capsys.readouterr().out
     names = {p.name for p in folder.iterdir()}
-    for name in ["result.json", "fitted.toml", "comparison.png", "loss.png", "progress.gif"]:
+    for name in ["result.json", "fitted.toml", "comparison.png", "loss.png", "progress.gif",
+                 "target.png", "initial.toml"]:
         assert name in names
     assert str(folder) in out
-    assert "recovered" in out
+    assert "recovered" in out and "transform.rotation_vector_deg[0]" in out
     result = json.loads((folder / "result.json").read_text())
-    assert result
+    assert set(result["demo"]["errors"]) == {
+        "rotation_error_deg", "translation_error_percent_of_size", "light_position_error",
+        "material_max_relative_error"}
     assert sf.load_scene_file(folder / "fitted.toml").mesh.builtin == "default"
+    sf.load_scene_file(folder / "initial.toml")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -98,19 +98,3 @@ def test_missing_target_and_camera_files(files, tmp_path, capsys):
                      "--camera", str(tmp_path / "cam.toml"), "--free", "material", "-o",
                      str(tmp_path / "o")])
     assert code == 2 and "cam.toml" in capsys.readouterr().err
-
-
-def test_demo_small(tmp_path, capsys):
-    out = tmp_path / "demo"
-    assert cli.main(["demo", "-o", str(out), "--size", "24", "--steps", "2"]) == 0
-    stdout = capsys.readouterr().out
-    for name in ("result.json", "fitted.toml", "comparison.png", "loss.png", "progress.gif",
-                 "target.png", "initial.toml"):
-        assert (out / name).is_file(), name
-    assert "recovered" in stdout and "transform.rotation_vector_deg[0]" in stdout
-    assert str(out) in stdout
-    result = json.loads((out / "result.json").read_text())
-    assert set(result["demo"]["errors"]) == {
-        "rotation_error_deg", "translation_error_percent_of_size", "light_position_error",
-        "material_max_relative_error"}
-    sf.load_scene_file(out / "initial.toml")
