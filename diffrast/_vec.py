@@ -76,7 +76,3 @@ def normalize(a: Vec3) -> Vec3:
     inv = jnp.where(ok, 1 / jnp.sqrt(jnp.where(ok, sq, 1)), 0)
     return scale(a, inv)
 
-
-def lerp3(b0, b1, b2, corners) -> Array:
-    """`b0·c[0] + b1·c[1] + b2·c[2]` for a sequence of three corner values."""
-    return b0 * corners[0] + b1 * corners[1] + b2 * corners[2]

@@ -150,7 +150,3 @@ def gather_triangle(values: tuple, frags: Fragments) -> tuple:
     """Per-triangle values (from `per_triangle`) at the fragments: one Float[N] per channel."""
     return tuple(v[frags.tri] for v in values)
 
-
-def select(mask: Bool[Array, " N"], x: Array, fill=0) -> Array:
-    """`x` where `mask`, else `fill` (broadcast over trailing axes)."""
-    return jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, fill)
