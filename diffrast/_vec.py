@@ -75,4 +75,3 @@ def normalize(a: Vec3) -> Vec3:
     ok = sq > jnp.finfo(jnp.result_type(sq)).tiny
     inv = jnp.where(ok, 1 / jnp.sqrt(jnp.where(ok, sq, 1)), 0)
     return scale(a, inv)
-

@@ -149,4 +149,3 @@ def interpolate(corners: tuple, frags: Fragments, stacked: bool = False) -> tupl
 def gather_triangle(values: tuple, frags: Fragments) -> tuple:
     """Per-triangle values (from `per_triangle`) at the fragments: one Float[N] per channel."""
     return tuple(v[frags.tri] for v in values)
-
