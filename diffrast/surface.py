@@ -56,8 +56,8 @@ class Surface(eqx.Module):
 
 
 def _towards_eye(normals, points, eye):
-    facing = jnp.sum(normals * (eye - points), axis=-1, keepdims=True)
-    return jnp.where(facing < 0, -normals, normals)
+    """`_towards_eye_vec` on `[N, 3]` arrays (per-vertex / per-face inputs)."""
+    return V.stack(_towards_eye_vec(V.unstack(normals), V.unstack(points), eye))
 
 
 def _towards_eye_vec(normal: V.Vec3, point: V.Vec3, eye) -> V.Vec3:
