@@ -164,8 +164,19 @@ def batch_eyes(batch: int) -> np.ndarray:
     return e.astype(np.float32)
 
 
-def make_functions(size: int, batch: int, counter: list | None = None):
-    """`(images, value_and_grad(loss))`; images → (rgb [B H W 3], alpha [B H W])."""
+BATCH_METHODS = ("map", "vmap")
+
+
+def make_functions(size: int, batch: int, counter: list | None = None, method: str = "map"):
+    """`(images, value_and_grad(loss))`; images → (rgb [B H W 3], alpha [B H W]).
+
+    A batch (B > 1) is rendered with `jax.lax.map` over the eyes (`method="map"`, one image
+    after another inside one compiled program: the per-image cost, the recommended way on
+    CPU) or with `jax.vmap` (`method="vmap"`, vectorised; see RESULTS.md for how XLA:CPU
+    scales it).
+    """
+    if method not in BATCH_METHODS:
+        raise ValueError(f"method must be one of {BATCH_METHODS}; got {method!r}")
 
     def images(params, eyes, faces, lights_rest, settings):
         if counter is not None:
@@ -178,6 +189,12 @@ def make_functions(size: int, batch: int, counter: list | None = None):
         if batch == 1:
             rgb, alpha = one(eyes[0])
             return rgb[None], alpha[None]
+        if method == "map":
+            # Hard mode: recomputing an image in the backward is cheaper than stacking its
+            # residuals per batch item (measured, standard scene ×8: fwd+bwd 1.0 → 0.6 s,
+            # 420 → 52 MB). The soft pass already checkpoints its own scan; an outer
+            # checkpoint would only add a forward (5.1 → 6.2 s).
+            return jax.lax.map(jax.checkpoint(one) if settings.mode == "hard" else one, eyes)
         return jax.vmap(one)(eyes)
 
     def loss(params, eyes, faces, lights_rest, settings, target_rgb, target_alpha):
@@ -402,9 +419,16 @@ def mode_label(mode, sigma):
     return "hard" if mode == "hard" else f"soft({sigma:g})"
 
 
-def case_id(mode, sigma, faces, size, batch, radius=1.0, kind="grid"):
+def case_id(mode, sigma, faces, size, batch, radius=1.0, kind="grid", method="map"):
     rid = "" if radius == 1.0 else f"-r{radius:g}"
-    return f"{kind}:{mode_label(mode, sigma)}-F{faces}-S{size}-B{batch}{rid}"
+    bm = "" if batch == 1 else f"-{method}"
+    return f"{kind}:{mode_label(mode, sigma)}-F{faces}-S{size}-B{batch}{bm}{rid}"
+
+
+def case_key(mode, sigma, faces, size, batch, radius=1.0, method="map"):
+    """Runner cache key; the batch method only distinguishes batches (B > 1)."""
+    return (mode, sigma if mode == "soft" else None, faces, size, batch, radius,
+            "" if batch == 1 else method)
 
 
 class Runner:
@@ -417,17 +441,20 @@ class Runner:
     def case(self, mode, sigma, faces, size, batch, radius=1.0, kind="grid",
              what=("fwd", "fwd_bwd")):
         """Measure one configuration (cached by its parameters)."""
-        key = (mode, sigma if mode == "soft" else None, faces, size, batch, radius)
+        method = self.args.batch_method
+        key = case_key(mode, sigma, faces, size, batch, radius, method)
         if key in self.cases:
             c = self.cases[key]
             if all(w in c or c["status"] != "ok" for w in what):
                 return c
         else:
             c = self.cases[key] = {
-                "id": case_id(mode, sigma, faces, size, batch, radius, kind), "kind": kind,
+                "id": case_id(mode, sigma, faces, size, batch, radius, kind, method),
+                "kind": kind,
                 "mode": mode, "sigma": sigma if mode == "soft" else None,
                 "gamma": sigma if mode == "soft" else None, "faces": faces,
                 "subdivisions": FACES_TO_LEVEL.get(faces), "size": size, "batch": batch,
+                "batch_method": None if batch == 1 else method,
                 "radius": radius, "status": "pending"}
         try:
             self._measure(c, what)
@@ -455,7 +482,7 @@ class Runner:
             self.log(f"  skip {c['id']}: {c['reason']}")
             return
         settings = make_settings(mode, sigma, c["capacity"])
-        images, fwd_bwd = make_functions(size, batch)
+        images, fwd_bwd = make_functions(size, batch, method=c["batch_method"] or "map")
         t_rgb = jnp.full((batch, size, size, 3), 0.5, F32)
         t_alpha = jnp.full((batch, size, size), 0.5, F32)
         eyes_j = f32(eyes)
@@ -486,6 +513,8 @@ class Runner:
                 c["ratio_vs_llvmpipe"] = {
                     k: c[k]["min_s"] / g["min_s"] for k in ("fwd", "fwd_bwd") if k in c}
         c["status"] = "ok"
+        c["measured"] = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(
+            timespec="seconds"), "commit": git_commit()}
         self.log(format_row(c))
 
 
@@ -499,6 +528,11 @@ COLUMNS = ("case", "frags", "fwd min/med ms", "f+b min/med ms", "compile f/f+b s
 
 def _ms(d, k="min_s"):
     return f"{1e3 * d[k]:.1f}" if d and k in d else "-"
+
+
+def _batch_label(c) -> str:
+    m = c.get("batch_method") or ("vmap" if c["batch"] > 1 else None)
+    return str(c["batch"]) if c["batch"] == 1 else f"{c['batch']} ({m})"
 
 
 def format_row(c) -> str:
@@ -611,8 +645,8 @@ def evaluate_targets(runner: Runner, results: dict) -> list:
     a = runner.args
     F, S = a.std_faces, a.std_size
     out = []
-    hard = runner.cases.get(("hard", None, F, S, 1, 1.0))
-    soft = runner.cases.get(("soft", 1e-4, F, S, 1, 1.0))
+    hard = runner.cases.get(case_key("hard", None, F, S, 1))
+    soft = runner.cases.get(case_key("soft", 1e-4, F, S, 1))
     std = f"{F:,} faces, {S}², batch 1"
 
     def ok(c, k):
@@ -664,7 +698,7 @@ def evaluate_targets(runner: Runner, results: dict) -> list:
     # 5. time vs faces at fixed coverage (S², batch 1, radius 1)
     scaling = results.setdefault("scaling", {})
     fs = scaling["faces"] = {}
-    for (mode, sigma, faces, size, batch, radius), c in sorted(runner.cases.items(),
+    for (mode, sigma, faces, size, batch, radius, _), c in sorted(runner.cases.items(),
                                                                 key=lambda kv: str(kv[0])):
         if size == S and batch == 1 and radius == 1.0 and c["status"] == "ok":
             for k in ("fwd", "fwd_bwd"):
@@ -686,7 +720,7 @@ def evaluate_targets(runner: Runner, results: dict) -> list:
                            f"not measured (needs ≥ 2 face counts at {S}²)"))
     # 6. time vs covered pixels (radius sweep at fixed faces)
     cs = scaling["coverage"] = {}
-    for (mode, sigma, faces, size, batch, radius), c in runner.cases.items():
+    for (mode, sigma, faces, size, batch, radius, _), c in runner.cases.items():
         if faces == F and size == S and batch == 1 and c["status"] == "ok" and "fwd_bwd" in c \
                 and "covered_pixels" in c:
             cs.setdefault(mode_label(mode, sigma), []).append(
@@ -1158,6 +1192,20 @@ def xla_op_profile(fn, args, top: int = 12, calls: int = 3) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
+def git_commit() -> str | None:
+    """The checkout's commit (`+dirty` with uncommitted changes), or None outside git."""
+    import subprocess
+    root = pathlib.Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, text=True,
+                              capture_output=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, text=True, capture_output=True, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty.strip() else "")
+
+
 def machine_info() -> dict:
     cpu = "?"
     try:
@@ -1232,7 +1280,7 @@ def write_markdown(results: dict, path: str | os.PathLike) -> None:
          f"* OpenGL reference: {v.get('gl_renderer') or 'unavailable'} "
          f"({v.get('gl_version') or '-'}, LP_NUM_THREADS {v.get('LP_NUM_THREADS', '-')})",
          f"* Config: sizes {cfg['sizes']}, faces {cfg['faces']}, modes {cfg['modes']}, "
-         f"σ {cfg['sigmas']}, batch {cfg['batch']}, repeats {cfg['repeats']}, max slots "
+         f"σ {cfg['sigmas']}, batch {cfg['batch']} ({cfg.get('batch_method', 'vmap')}), repeats {cfg['repeats']}, max slots "
          f"{cfg['max_slots']:,}", ""]
     L += ["## Targets (standard scene: "
           f"{cfg['std_faces']:,} faces, {cfg['std_size']}², point light (2, 2, 2), Phong)", "",
@@ -1264,7 +1312,7 @@ def write_markdown(results: dict, path: str | os.PathLike) -> None:
         f, b, g = c.get("fwd", {}), c.get("fwd_bwd", {}), c.get("llvmpipe") or {}
         r = c.get("ratio_vs_llvmpipe", {})
         L.append(
-            f"| {lab} | {c['faces']:,} | {c['size']} | {c['batch']} | "
+            f"| {lab} | {c['faces']:,} | {c['size']} | {_batch_label(c)} | "
             f"{c['fragments_needed']:,.0f} | {_fmt(f.get('min_s'), 1, 1e3)} / "
             f"{_fmt(f.get('median_s'), 1, 1e3)} | {_fmt(b.get('min_s'), 1, 1e3)} / "
             f"{_fmt(b.get('median_s'), 1, 1e3)} | {_fmt(f.get('compile_s'))} / "
@@ -1392,7 +1440,9 @@ def parse_args(argv=None):
     p.add_argument("--modes", type=lambda s: [x.strip() for x in s.split(",")],
                    help="hard,soft")
     p.add_argument("--sigmas", type=_floats, help="soft σ = γ values (default 1e-4,1e-5)")
-    p.add_argument("--batch", type=_ints, help="batch sizes (vmap over camera eyes), e.g. 1,8")
+    p.add_argument("--batch", type=_ints, help="batch sizes (camera eyes), e.g. 1,8")
+    p.add_argument("--batch-method", choices=BATCH_METHODS, default="map",
+                   help="how a batch is rendered: jax.lax.map (default) or jax.vmap")
     p.add_argument("--repeats", type=int, help="timed runs per measurement (≥ 3 for the "
                    "protocol; default 5, or 3 with --quick)")
     p.add_argument("--max-slots", type=_slots, default=_slots("64M"),
@@ -1462,7 +1512,7 @@ def main(argv=None, log=print) -> dict:
                                                           else argv),
         "machine": machine_info(), "versions": versions(runner.gl),
         "config": {k: getattr(a, k) for k in ("sizes", "faces", "modes", "sigmas", "batch",
-                                              "repeats", "max_slots", "llvmpipe", "quick",
+                                              "batch_method", "repeats", "max_slots", "llvmpipe", "quick",
                                               "targets", "fit", "profile", "std_faces",
                                               "std_size", "radii")},
         "scene": {"mesh": "dr.icosphere(n), radius 1 at the origin (n = log4(faces/20))",
@@ -1484,8 +1534,10 @@ def main(argv=None, log=print) -> dict:
     if a.resume and out_path.exists():
         for c in json.loads(out_path.read_text()).get("cases", []):
             if c.get("status") in ("ok", "skipped"):
-                runner.cases[(c["mode"], c["sigma"], c["faces"], c["size"], c["batch"],
-                              c["radius"])] = c
+                # Batches measured before the method was recorded used vmap.
+                method = c.setdefault("batch_method", None if c["batch"] == 1 else "vmap")
+                runner.cases[case_key(c["mode"], c["sigma"], c["faces"], c["size"], c["batch"],
+                                      c["radius"], method)] = c
         log(f"resuming: {len(runner.cases)} finished cases from {out_path}")
 
     def save():

@@ -48,9 +48,10 @@ def hard_blend(tris: Triangles, winner: Int[Array, " P"], surface: Surface, mate
     px, py = pixel_centres(rows, cols, height, tris.area2.dtype)
     frags = make_fragments(tris, tri, px, py, covered, clamp_outside=False)
     rgb, normal, depth = shade(surface, frags, material, lights)
-    m = covered[:, None]
-    rgb = jnp.where(m, V.stack(rgb), background)
-    normal = jnp.where(m, V.stack(normal), 0)
+    # Mask per channel, then stack (a select after the stack fuses the whole shading graph
+    # into one slow loop under vmap).
+    rgb = V.stack(V.where(covered, rgb, V.const(background)))
+    normal = V.stack(V.where(covered, normal, (0.0, 0.0, 0.0)))
     depth = jnp.where(covered, depth, 0)
     face = jnp.where(covered, frags.face, -1)
     alpha = covered.astype(rgb.dtype)
