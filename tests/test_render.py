@@ -56,20 +56,17 @@ def _image(scene, shading="phong", **kw):
 TOL = dict(order=1, modes=("fwd", "rev"), atol=2e-5, rtol=2e-5, eps=1e-6)
 
 
-def test_gradients_vertices_and_pose():
+def test_gradients_vertices_pose_and_camera():
+    """One check over all geometric inputs (random directions in the joint space: an error in
+    any one input's derivative shows; one set of compiled programs instead of two)."""
     v0 = dr.icosphere(1, radius=0.8).vertices.astype(jnp.float64)
 
-    def f(vertices, rotvec, translation):
-        return _image(_scene(vertices=vertices, rotvec=rotvec, translation=translation))
+    def f(vertices, rotvec, translation, eye, target, fov):
+        return _image(_scene(vertices=vertices, rotvec=rotvec, translation=translation, eye=eye,
+                             target=target, fov=fov))
 
-    check_grads(f, (v0, jnp.array([0.1, 0.5, -0.2]), jnp.array([0.05, -0.03, 0.1])), **TOL)
-
-
-def test_gradients_camera():
-    def f(eye, target, fov):
-        return _image(_scene(eye=eye, target=target, fov=fov))
-
-    check_grads(f, (jnp.array([0.3, 0.4, 3.0]), jnp.array([0.05, -0.02, 0.0]), jnp.array(42.0)),
+    check_grads(f, (v0, jnp.array([0.1, 0.5, -0.2]), jnp.array([0.05, -0.03, 0.1]),
+                    jnp.array([0.3, 0.4, 3.0]), jnp.array([0.05, -0.02, 0.0]), jnp.array(42.0)),
                 **TOL)
 
 
