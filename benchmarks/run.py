@@ -1200,7 +1200,8 @@ def git_commit() -> str | None:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, text=True,
                               capture_output=True, timeout=10, check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=root, text=True, capture_output=True, timeout=10).stdout
+                               cwd=root, text=True, capture_output=True, timeout=10,
+                               check=False).stdout
     except (OSError, subprocess.SubprocessError):
         return None
     return head + ("+dirty" if dirty.strip() else "")
@@ -1280,8 +1281,8 @@ def write_markdown(results: dict, path: str | os.PathLike) -> None:
          f"* OpenGL reference: {v.get('gl_renderer') or 'unavailable'} "
          f"({v.get('gl_version') or '-'}, LP_NUM_THREADS {v.get('LP_NUM_THREADS', '-')})",
          f"* Config: sizes {cfg['sizes']}, faces {cfg['faces']}, modes {cfg['modes']}, "
-         f"σ {cfg['sigmas']}, batch {cfg['batch']} ({cfg.get('batch_method', 'vmap')}), repeats {cfg['repeats']}, max slots "
-         f"{cfg['max_slots']:,}", ""]
+         f"σ {cfg['sigmas']}, batch {cfg['batch']} ({cfg.get('batch_method', 'vmap')}), "
+         f"repeats {cfg['repeats']}, max slots {cfg['max_slots']:,}", ""]
     L += ["## Targets (standard scene: "
           f"{cfg['std_faces']:,} faces, {cfg['std_size']}², point light (2, 2, 2), Phong)", "",
           "| target | value | limit | result |", "|---|---|---|---|"]
@@ -1512,9 +1513,9 @@ def main(argv=None, log=print) -> dict:
                                                           else argv),
         "machine": machine_info(), "versions": versions(runner.gl),
         "config": {k: getattr(a, k) for k in ("sizes", "faces", "modes", "sigmas", "batch",
-                                              "batch_method", "repeats", "max_slots", "llvmpipe", "quick",
-                                              "targets", "fit", "profile", "std_faces",
-                                              "std_size", "radii")},
+                                              "batch_method", "repeats", "max_slots",
+                                              "llvmpipe", "quick", "targets", "fit",
+                                              "profile", "std_faces", "std_size", "radii")},
         "scene": {"mesh": "dr.icosphere(n), radius 1 at the origin (n = log4(faces/20))",
                   "camera": {"eye": EYE, "target": TARGET, "up": UP, "fov_y_deg": FOV_Y,
                              "near": NEAR, "far": FAR},
