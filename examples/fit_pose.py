@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small image, few steps")
     parser.add_argument("-o", "--output", default="examples-out/fit_pose", help="output folder")
-    parser.add_argument("--starts", type=int, default=1, help="multi-start: K starts in a vmap")
+    parser.add_argument("--starts", type=int, default=1, help="multi-start: K starts run together")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     size, steps = (32, 15) if args.quick else (64, 40)

@@ -10,7 +10,7 @@ The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG,
 file's `[camera]` table is the k-th target's camera (default: the scene's camera for all).
 `--mode auto` fits in soft mode when the pose or a camera is free (silhouettes need it), in
 the scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
-perturbations from `--seed`) under `jax.vmap` and keeps the best. Outputs: see
+perturbations from `--seed`) together (`jax.lax.map`) and keeps the best. Outputs: see
 `fitting.outputs`. Return codes: 0 success, 1 an output could not be written, 2 a usage error
 (invalid scene or camera file, unreadable target, a target whose size differs from its
 camera, an unknown free parameter).
@@ -56,7 +56,7 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=50, metavar="N", help="max steps (50)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
     p.add_argument("--starts", type=int, default=1, metavar="K",
-                   help="multi-start: K initial guesses in one vmap (1)")
+                   help="multi-start: K initial guesses, run together (1)")
     p.add_argument("--mode", choices=("auto", "hard", "soft"), default="auto",
                    help="render mode while fitting (auto: soft when pose/camera is free)")
     p.add_argument("--sigma", type=float, metavar="S", help="soft σ (default: the scene's)")

@@ -9,9 +9,10 @@ static settings) reuses the compiled code; σ/γ and the targets are array leave
 `init` is jitted too so that its output's static part (the Jacobian's jaxpr in the
 Gauss–Newton family) is the *same object* on every call, which keeps `step`'s cache warm.
 
-`run_batch(objective, solver, ys, ...)` runs `B` starts at once under `jax.vmap` (the
-multi-start of `fitting.fit`). Every step's `aux` describes the `y` the step started from,
-for every optimistix solver used here; the loop keeps the best `(y, loss)` seen.
+`run_batch(objective, solver, ys, ...)` runs `B` starts in one compiled step, one start
+after another (`jax.lax.map`; the multi-start of `fitting.fit`). Every step's `aux`
+describes the `y` the step started from, for every optimistix solver used here; the loop
+keeps the best `(y, loss)` seen.
 
 Stopping: the solver's own Cauchy test (`terminate`), `max_steps`, `patience` steps without
 a relative improvement of `min_improvement` (improvements below 1e-10 of the first loss are
@@ -68,21 +69,38 @@ def _terminate(solver, fn, y, args, state):
     return solver.terminate(fn, y, args, _OPTIONS, state, _TAGS)
 
 
+def _map(f, *xs):
+    """`f` over the leading axis of the array leaves of `xs`, one item after another
+    (`jax.lax.map`), like `eqx.filter_vmap(f)(*xs)`: non-array leaves pass through unbatched.
+
+    Sequential on purpose: XLA:CPU vectorises the renderer badly (a batched soft
+    forward+backward is 2–4× slower per item than one after another; benchmarks/RESULTS.md).
+    """
+    dynamic, static = eqx.partition(xs, eqx.is_array)
+    out_static = []
+
+    def one(d):
+        out_dynamic, o_static = eqx.partition(f(*eqx.combine(d, static)), eqx.is_array)
+        out_static.append(o_static)
+        return out_dynamic
+
+    out_dynamic = jax.lax.map(one, dynamic)
+    return eqx.combine(out_dynamic, out_static[0])
+
+
 @eqx.filter_jit
 def _vinit(solver, fn, ys, args, f_struct, aux_struct):
-    return eqx.filter_vmap(lambda y: solver.init(fn, y, args, _OPTIONS, f_struct, aux_struct,
-                                                 _TAGS))(ys)
+    return _map(lambda y: solver.init(fn, y, args, _OPTIONS, f_struct, aux_struct, _TAGS), ys)
 
 
 @eqx.filter_jit
 def _vstep(solver, fn, ys, args, states):
-    return eqx.filter_vmap(lambda y, s: solver.step(fn, y, args, _OPTIONS, s, _TAGS))(ys, states)
+    return _map(lambda y, s: solver.step(fn, y, args, _OPTIONS, s, _TAGS), ys, states)
 
 
 @eqx.filter_jit
 def _vterminate(solver, fn, ys, args, states):
-    return eqx.filter_vmap(lambda y, s: solver.terminate(fn, y, args, _OPTIONS, s, _TAGS))(
-        ys, states)
+    return _map(lambda y, s: solver.terminate(fn, y, args, _OPTIONS, s, _TAGS), ys, states)
 
 
 @dataclasses.dataclass
@@ -274,9 +292,9 @@ def final_jacobian(run: RunResult) -> tuple[np.ndarray, np.ndarray] | None:
 
 def run_batch(objective: Objective, solver, ys, *, max_steps: int = 20,
               progress: bool | None = None, desc: str = "multi-start") -> RunResult:
-    """Run `B` starts `ys` (`[B n]`) in one `jax.vmap` for `max_steps` steps (or until all
-    have converged); returns the best point and loss of *each* start (`y` `[B n]`, `loss`
-    `[B]`) and the per-step losses (`[B]` arrays)."""
+    """Run `B` starts `ys` (`[B n]`) in one compiled step (`jax.lax.map`) for `max_steps`
+    steps (or until all have converged); returns the best point and loss of *each* start
+    (`y` `[B n]`, `loss` `[B]`) and the per-step losses (`[B]` arrays)."""
     fn = function_for(solver)
     start = time.perf_counter()
     ys = jnp.asarray(ys, objective.space.dtype)
