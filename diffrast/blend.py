@@ -95,7 +95,7 @@ def soft_blend(tris: Triangles, slots: Slots, cand: Bool[Array, " C"], inside: B
     # And inside it too: then the rematerialised cond's residuals are the body's inputs, not
     # its ~250 per-pair intermediates, which cond's linearisation otherwise returns from both
     # branches (the skip branch as zero-filled chunk arrays, the other with copies). Measured,
-    # standard scene: fwd+bwd 633 -> 600 ms, compile 11.0 -> 9.9 s, 120 -> 99 MB.
+    # standard scene: fwd+bwd 633 -> 600 ms, XLA compile 11.0 -> 9.9 s, 120 -> 99 MB.
     step = jax.checkpoint(skip_unused(jax.checkpoint(body), slots.used))
     acc, _ = jax.lax.scan(step, acc0, (chunk_starts(slots, chunk), xs))
     w_bg = jnp.exp((background_depth - zmax) / gamma)

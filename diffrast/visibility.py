@@ -37,8 +37,8 @@ def skip_unused(body, used):
     `used` return the carry unchanged (and zeros for `y`) without doing the work.
 
     Slots are filled from the front, so these chunks hold no valid slot; the planned capacity
-    margin then costs memory, not time (under `vmap` the cond becomes a select and both
-    branches run, which is still correct).
+    margin then costs memory and little time (docs/DESIGN.md, "Skip empty work"; under `vmap`
+    the cond becomes a select and both branches run, which is still correct).
     """
     def wrapped(carry, xs):
         start, x = xs
