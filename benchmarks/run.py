@@ -530,9 +530,13 @@ def _ms(d, k="min_s"):
     return f"{1e3 * d[k]:.1f}" if d and k in d else "-"
 
 
+def batch_method_of(c) -> str | None:
+    """A case's batch method; batches measured before it was recorded used vmap."""
+    return c.get("batch_method") or (None if c["batch"] == 1 else "vmap")
+
+
 def _batch_label(c) -> str:
-    m = c.get("batch_method") or ("vmap" if c["batch"] > 1 else None)
-    return str(c["batch"]) if c["batch"] == 1 else f"{c['batch']} ({m})"
+    return str(c["batch"]) if c["batch"] == 1 else f"{c['batch']} ({batch_method_of(c)})"
 
 
 def format_row(c) -> str:
@@ -1535,8 +1539,7 @@ def main(argv=None, log=print) -> dict:
     if a.resume and out_path.exists():
         for c in json.loads(out_path.read_text()).get("cases", []):
             if c.get("status") in ("ok", "skipped"):
-                # Batches measured before the method was recorded used vmap.
-                method = c.setdefault("batch_method", None if c["batch"] == 1 else "vmap")
+                method = c["batch_method"] = batch_method_of(c)
                 runner.cases[case_key(c["mode"], c["sigma"], c["faces"], c["size"], c["batch"],
                                       c["radius"], method)] = c
         log(f"resuming: {len(runner.cases)} finished cases from {out_path}")

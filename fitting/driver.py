@@ -89,17 +89,17 @@ def _map(f, *xs):
 
 
 @eqx.filter_jit
-def _vinit(solver, fn, ys, args, f_struct, aux_struct):
+def _batch_init(solver, fn, ys, args, f_struct, aux_struct):
     return _map(lambda y: solver.init(fn, y, args, _OPTIONS, f_struct, aux_struct, _TAGS), ys)
 
 
 @eqx.filter_jit
-def _vstep(solver, fn, ys, args, states):
+def _batch_step(solver, fn, ys, args, states):
     return _map(lambda y, s: solver.step(fn, y, args, _OPTIONS, s, _TAGS), ys, states)
 
 
 @eqx.filter_jit
-def _vterminate(solver, fn, ys, args, states):
+def _batch_terminate(solver, fn, ys, args, states):
     return _map(lambda y, s: solver.terminate(fn, y, args, _OPTIONS, s, _TAGS), ys, states)
 
 
@@ -302,7 +302,7 @@ def run_batch(objective: Objective, solver, ys, *, max_steps: int = 20,
         raise ValueError(f"run_batch(ys=...) must have shape (B, {objective.space.size}); got "
                          f"{ys.shape}")
     f_struct, aux_struct = _structs(fn, ys[0], objective)
-    states = _vinit(solver, fn, ys, objective, f_struct, aux_struct)
+    states = _batch_init(solver, fn, ys, objective, f_struct, aux_struct)
     best_y = np.asarray(ys).copy()
     best_loss = np.full(ys.shape[0], np.inf)
     losses = []
@@ -312,7 +312,7 @@ def run_batch(objective: Objective, solver, ys, *, max_steps: int = 20,
     try:
         for steps in range(1, max_steps + 1):
             y_in = np.asarray(ys)
-            ys, states, aux = _vstep(solver, fn, ys, objective, states)
+            ys, states, aux = _batch_step(solver, fn, ys, objective, states)
             if bool(jnp.any(aux.overflow)):
                 stopped, overflow_y = "overflow", y_in
                 break
@@ -322,7 +322,7 @@ def run_batch(objective: Objective, solver, ys, *, max_steps: int = 20,
             best_y[better], best_loss[better] = y_in[better], loss[better]
             bar.update(1)
             bar.set_postfix(best=f"{np.nanmin(best_loss):.4g}")
-            done, _ = _vterminate(solver, fn, ys, objective, states)
+            done, _ = _batch_terminate(solver, fn, ys, objective, states)
             if bool(jnp.all(done)):
                 stopped = "converged"
                 break
