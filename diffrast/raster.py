@@ -11,8 +11,10 @@ Pipeline position: after the transforms and near-plane clipping, before visibili
   one buffer of static `capacity` ("fragment slots"). Cost and memory are
   `O(F + Σ box areas)` — never pixels × faces. When the boxes need more slots than the buffer
   holds, `overflow` is set and the caller raises (or re-plans); nothing is dropped silently.
-* `edge_functions` / `covers` evaluate the pixel-centre coverage test with a top-left fill rule,
-  so an edge shared by two triangles is drawn exactly once (watertight, as in OpenGL).
+* `covers` is the pixel-centre coverage test with a top-left fill rule, decided exactly on
+  window coordinates snapped to 1/256 px (`diffrast._exact`), so an edge shared by two
+  triangles is drawn exactly once on every machine (watertight, as in OpenGL);
+  `edge_functions` are the floating-point edge functions the differentiable quantities use.
 
 Window coordinates are OpenGL's (origin bottom-left, pixel centres at +0.5); fragment slots
 store image-space pixels `(row, col)` with row 0 at the **top**, so pixel `(row, col)` has its
@@ -28,6 +30,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from . import _exact
 from .clip import clip_near_rows
 
 
@@ -44,7 +47,11 @@ class Triangles(eqx.Module):
     each a 3-tuple of Float[T]; `weights[k][i]` (Float[T]) is the
     barycentric weight of original face vertex `i` in sub-triangle vertex `k`, `area2`
     Float[T] twice the signed window area (> 0 for counter-clockwise = front-facing),
-    `valid` Bool[T].
+    `valid` Bool[T]. The discrete coverage data (no gradient, `diffrast._exact`): `xq`, `yq`
+    3-tuples of Int[T], the vertices snapped to 1/256 px, and `code` Int[T], which packs the
+    orientation used by the fill rule (`code & 3` is `sign + 1`: exact from the snapped
+    vertices when all three are inside the guard band) and, in bit `2 + i`, whether edge `i`
+    (from vertex `i+1` to `i+2`) is decided exactly.
     """
 
     x: tuple
@@ -54,6 +61,9 @@ class Triangles(eqx.Module):
     weights: tuple
     area2: Float[Array, " T"]
     valid: Bool[Array, " T"]
+    xq: tuple
+    yq: tuple
+    code: Int[Array, " T"]
 
     @property
     def face(self) -> Int[Array, " T"]:
@@ -92,12 +102,34 @@ def setup_triangles(
     y = tuple((sub[k][1] / w_safe[k] + 1) * (height / 2) for k in range(3))
     z = tuple(sub[k][2] / w_safe[k] for k in range(3))
     area2 = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
-    a2 = jax.lax.stop_gradient(area2)
+    xq, yq, orient, code = _snap_triangles(x, y, area2)
     beyond_far = functools.reduce(jnp.logical_and, [jax.lax.stop_gradient(zk) > 1 for zk in z])
-    valid = clip_valid & w_ok & (a2 != 0) & ~beyond_far
+    valid = clip_valid & w_ok & (orient != 0) & ~beyond_far
     if cull_backfaces:
-        valid = valid & (a2 > 0)
-    return Triangles(x=x, y=y, z=z, w=w_safe, weights=wts, area2=area2, valid=valid)
+        valid = valid & (orient > 0)
+    return Triangles(x=x, y=y, z=z, w=w_safe, weights=wts, area2=area2, valid=valid,
+                     xq=xq, yq=yq, code=code)
+
+
+def _snap_triangles(x: tuple, y: tuple, area2: Array):
+    """Snapped vertices, the fill rule's orientation and the packed `code` of `Triangles`.
+
+    The orientation (front/back, degenerate) is the exact sign of the snapped triangle's
+    area when all three vertices are inside the guard band (a triangle that snaps to zero
+    area covers no pixel centre, as in OpenGL), else the sign of the float `area2`.
+    """
+    snapped = [(_exact.snap(x[k]), _exact.snap(y[k])) for k in range(3)]
+    xq = tuple(sx[0] for sx, _ in snapped)
+    yq = tuple(sy[0] for _, sy in snapped)
+    ok = [sx[1] & sy[1] for sx, sy in snapped]
+    exact_area = _exact.det2_sign(xq[1] - xq[0], xq[2] - xq[0], yq[1] - yq[0], yq[2] - yq[0])
+    float_area = jnp.sign(jax.lax.stop_gradient(area2)).astype(jnp.int32)
+    orient = jnp.where(ok[0] & ok[1] & ok[2], exact_area, float_area)
+    code = orient + 1
+    for i in range(3):
+        edge_exact = ok[(i + 1) % 3] & ok[(i + 2) % 3]
+        code = code | (edge_exact.astype(jnp.int32) << (2 + i))
+    return xq, yq, orient, code
 
 
 class Bounds(eqx.Module):
@@ -117,7 +149,9 @@ def pixel_bounds(tris: Triangles, width: int, height: int, radius_px) -> Bounds:
     """Pixels whose centre lies within `radius_px` of each valid triangle's bounding box."""
     x = jax.lax.stop_gradient(tris.x)
     y = jax.lax.stop_gradient(tris.y)
-    r = jax.lax.stop_gradient(radius_px)
+    # Snapping moves a vertex by at most 1/512 px: widen by 1/256 px so that a centre on a
+    # snapped edge just outside the float box is still a candidate.
+    r = jax.lax.stop_gradient(radius_px) + 1 / _exact.SUBPIXEL
     lo = (jnp.minimum(jnp.minimum(x[0], x[1]), x[2]) - r,
           jnp.minimum(jnp.minimum(y[0], y[1]), y[2]) - r)
     hi = (jnp.maximum(jnp.maximum(x[0], x[1]), x[2]) + r,
@@ -205,23 +239,46 @@ def edge_functions(x: tuple, y: tuple, px: Float[Array, " N"], py: Float[Array, 
     return tuple(out)
 
 
-def covers(x: tuple, y: tuple, area2: Float[Array, " N"], px, py):
-    """Pixel-centre coverage with a top-left fill rule (either winding).
+def covers(tris: Triangles, tri: Int[Array, " N"], row: Int[Array, " N"], col: Int[Array, " N"],
+           height: int) -> tuple[Bool[Array, " N"], tuple]:
+    """Whether triangle `tri` covers the centre of image pixel `(row, col)`: the top-left rule.
 
-    Returns `(covered, edges)` with `edges` the edge functions of `edge_functions`.
+    **Arguments:** `tris` the window-space triangles, `tri` one triangle index per pair,
+    `row`, `col` the image pixel of each pair, `height` the image height.
+
+    **Returns:** `(covered, edges)`: `covered` Bool[N], decided exactly on the snapped
+    vertices (`diffrast._exact`; the same on every machine), and `edges` the floating-point
+    `edge_functions` at the pixel centres (for depth and barycentrics).
+
+    The rule, for either winding: a centre strictly inside every edge is covered; a centre
+    exactly on an edge is covered only if that edge is a "top" or "left" edge. With the
+    edges oriented counter-clockwise (interior on the left, y up), top edges run towards −x
+    and left edges towards −y; of the two opposite directed copies of a shared edge exactly
+    one satisfies this, so the centre goes to exactly one of the two triangles.
     """
+    tris = jax.lax.stop_gradient(tris)
+    dtype = tris.area2.dtype
+    x, y = gather_corners(tris.x, tri), gather_corners(tris.y, tri)
+    px, py = pixel_centres(row, col, height, dtype)
     e = edge_functions(x, y, px, py)
-    s = jnp.sign(area2)
+    xq, yq = gather_corners(tris.xq, tri), gather_corners(tris.yq, tri)
+    code = tris.code[tri]
+    s = (code & 3) - 1
+    qx, qy = _exact.pixel_centre_fixed(row, col, height)
+    lx = [_exact.limbs(xq[k] - qx) for k in range(3)]
+    ly = [_exact.limbs(yq[k] - qy) for k in range(3)]
     covered = None
     for i in range(3):
         a, b = (i + 1) % 3, (i + 2) % 3
-        # Edge direction in counter-clockwise orientation. Interior is to the left of a CCW
-        # edge (y up): "top" edges run towards −x, "left" edges towards −y. Exactly one of two
-        # opposite directed edges satisfies this.
-        dx = (x[b] - x[a]) * s
-        dy = (y[b] - y[a]) * s
+        exact = ((code >> (2 + i)) & 1) == 1
+        # E_i = X_a·Y_b − X_b·Y_a with X, Y relative to the pixel centre.
+        side = jnp.where(exact, _exact.det2_sign_limbs(lx[a], lx[b], ly[a], ly[b]),
+                         jnp.sign(e[i]).astype(jnp.int32)) * s
+        dx = jnp.where(exact, jnp.sign(xq[b] - xq[a]),
+                       jnp.sign(x[b] - x[a]).astype(jnp.int32)) * s
+        dy = jnp.where(exact, jnp.sign(yq[b] - yq[a]),
+                       jnp.sign(y[b] - y[a]).astype(jnp.int32)) * s
         owned = (dy < 0) | ((dy == 0) & (dx < 0))
-        es = e[i] * s
-        inside = (es > 0) | ((es == 0) & owned)
+        inside = (side > 0) | ((side == 0) & owned)
         covered = inside if covered is None else covered & inside
     return covered, e

@@ -62,11 +62,12 @@ def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
     dtype = tris.area2.dtype
 
     def depth_key(tri, row, col, valid):
-        px, py = pixel_centres(row, col, height, dtype)
         area2 = tris.area2[tri]
-        cov, e = covers(gather_corners(tris.x, tri), gather_corners(tris.y, tri), area2, px, py)
+        cov, e = covers(tris, tri, row, col, height)
         zc = gather_corners(tris.z, tri)
-        z = (e[0] * zc[0] + e[1] * zc[1] + e[2] * zc[2]) / area2
+        # A sliver whose float area is 0 but whose snapped area is not: its corners' mean.
+        z = jnp.where(area2 != 0, (e[0] * zc[0] + e[1] * zc[1] + e[2] * zc[2])
+                      / jnp.where(area2 != 0, area2, 1), (zc[0] + zc[1] + zc[2]) / 3)
         ok = valid & cov & (z >= -1) & (z <= 1)
         return jnp.where(ok, z, jnp.inf)
 
@@ -120,8 +121,7 @@ def soft_candidates(
     def body(zmax, x):
         tri, row, col, pixel, valid = x
         px, py = pixel_centres(row, col, height, dtype)
-        inside, _ = covers(gather_corners(tris.x, tri), gather_corners(tris.y, tri),
-                           tris.area2[tri], px, py)
+        inside, _ = covers(tris, tri, row, col, height)
         frags = make_fragments(tris, tri, px, py, inside, distance=True, ndc_depth=True)
         near_enough = inside | (-frags.signed_dist2 <= r2)
         cand = valid & near_enough & (frags.z_ndc >= -1) & (frags.z_ndc <= 1)
