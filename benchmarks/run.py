@@ -1074,7 +1074,7 @@ def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeat
 
     def setup(params):
         scene = build_scene(params, faces_arr, eye, lr, size)
-        return rm._triangles(scene, True), rm._radius_px(settings, W, H)
+        return rm._triangles(scene, settings), rm._radius_px(settings, W, H)
 
     def slots_of(tris, radius):
         return expand_fragments(pixel_bounds(tris, W, H, radius), W, H, capacity)
@@ -1083,7 +1083,7 @@ def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeat
         scene = build_scene(params, faces_arr, eye, lr, size)
         return prepare_surface(scene.mesh, scene.model, scene.camera, scene.material,
                                scene.lights, "phong", two_sided=False,
-                               tris=rm._triangles(scene, True), stacked=mode == "soft")
+                               tris=rm._triangles(scene, settings), stacked=mode == "soft")
 
     cam = build_scene(params, faces_arr, eye, lr, size).camera
 

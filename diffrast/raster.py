@@ -47,11 +47,12 @@ class Triangles(eqx.Module):
     each a 3-tuple of Float[T]; `weights[k][i]` (Float[T]) is the
     barycentric weight of original face vertex `i` in sub-triangle vertex `k`, `area2`
     Float[T] twice the signed window area (> 0 for counter-clockwise = front-facing),
-    `valid` Bool[T]. The discrete coverage data (no gradient, `diffrast._exact`): `xq`, `yq`
-    3-tuples of Int[T], the vertices snapped to 1/256 px, and `code` Int[T], which packs the
-    orientation used by the fill rule (`code & 3` is `sign + 1`: exact from the snapped
-    vertices when all three are inside the guard band) and, in bit `2 + i`, whether edge `i`
-    (from vertex `i+1` to `i+2`) is decided exactly.
+    `valid` Bool[T] (from the float area). The discrete coverage data of the hard z-buffer
+    (no gradient, `diffrast._exact`): `xq`, `yq` 3-tuples of Int[T], the vertices snapped to
+    1/256 px, and `code` Int[T], which packs the orientation used by the fill rule (`code & 3`
+    is `sign + 1`: exact from the snapped vertices when all three are inside the guard band;
+    0 + 1 for a triangle that snaps to zero area, or to back-facing when culling) and, in bit
+    `2 + i`, whether edge `i` (from vertex `i+1` to `i+2`) is decided exactly.
     """
 
     x: tuple
@@ -81,8 +82,13 @@ def setup_triangles(
     width: int,
     height: int,
     cull_backfaces: bool,
+    exact: bool = True,
 ) -> Triangles:
-    """Clip, divide and map to the window every face (differentiable in `clip_vertices`)."""
+    """Clip, divide and map to the window every face (differentiable in `clip_vertices`).
+
+    `exact` (static): validity and culling from the snapped vertices (hard mode, see
+    `covers`) or from the float ones (soft mode).
+    """
     # cf[i][c]: clip component c of face vertex i, gathered row-wise (a gather of [F, 3, 4]
     # differentiates into a slow transposing copy).
     cols = [clip_vertices[:, c] for c in range(4)]
@@ -102,8 +108,13 @@ def setup_triangles(
     y = tuple((sub[k][1] / w_safe[k] + 1) * (height / 2) for k in range(3))
     z = tuple(sub[k][2] / w_safe[k] for k in range(3))
     area2 = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
-    xq, yq, orient, code = _snap_triangles(x, y, area2)
+    xq, yq, code = _snap_triangles(x, y, area2, cull_backfaces)
+    a2 = jax.lax.stop_gradient(area2)
     beyond_far = functools.reduce(jnp.logical_and, [jax.lax.stop_gradient(zk) > 1 for zk in z])
+    # Hard mode (`exact`): degeneracy and culling follow the snapped orientation, like the
+    # coverage test. Soft mode: the float area, so that the image stays continuous in the
+    # vertices (see `covers`).
+    orient = (code & 3) - 1 if exact else jnp.sign(a2)
     valid = clip_valid & w_ok & (orient != 0) & ~beyond_far
     if cull_backfaces:
         valid = valid & (orient > 0)
@@ -111,12 +122,13 @@ def setup_triangles(
                      xq=xq, yq=yq, code=code)
 
 
-def _snap_triangles(x: tuple, y: tuple, area2: Array):
-    """Snapped vertices, the fill rule's orientation and the packed `code` of `Triangles`.
+def _snap_triangles(x: tuple, y: tuple, area2: Array, cull_backfaces: bool):
+    """Snapped vertices and the packed `code` of `Triangles`.
 
     The orientation (front/back, degenerate) is the exact sign of the snapped triangle's
-    area when all three vertices are inside the guard band (a triangle that snaps to zero
-    area covers no pixel centre, as in OpenGL), else the sign of the float `area2`.
+    area when all three vertices are inside the guard band, else the sign of the float
+    `area2`. A triangle that snaps to zero area covers no pixel centre (as in OpenGL), and so
+    does one that snaps to back-facing when culling: its orientation in `code` is 0.
     """
     snapped = [(_exact.snap(x[k]), _exact.snap(y[k])) for k in range(3)]
     xq = tuple(sx[0] for sx, _ in snapped)
@@ -125,11 +137,13 @@ def _snap_triangles(x: tuple, y: tuple, area2: Array):
     exact_area = _exact.det2_sign(xq[1] - xq[0], xq[2] - xq[0], yq[1] - yq[0], yq[2] - yq[0])
     float_area = jnp.sign(jax.lax.stop_gradient(area2)).astype(jnp.int32)
     orient = jnp.where(ok[0] & ok[1] & ok[2], exact_area, float_area)
+    if cull_backfaces:
+        orient = jnp.maximum(orient, 0)
     code = orient + 1
     for i in range(3):
         edge_exact = ok[(i + 1) % 3] & ok[(i + 2) % 3]
         code = code | (edge_exact.astype(jnp.int32) << (2 + i))
-    return xq, yq, orient, code
+    return xq, yq, code
 
 
 class Bounds(eqx.Module):
@@ -240,15 +254,24 @@ def edge_functions(x: tuple, y: tuple, px: Float[Array, " N"], py: Float[Array, 
 
 
 def covers(tris: Triangles, tri: Int[Array, " N"], row: Int[Array, " N"], col: Int[Array, " N"],
-           height: int) -> tuple[Bool[Array, " N"], tuple]:
+           height: int, exact: bool = True) -> tuple[Bool[Array, " N"], tuple]:
     """Whether triangle `tri` covers the centre of image pixel `(row, col)`: the top-left rule.
 
     **Arguments:** `tris` the window-space triangles, `tri` one triangle index per pair,
-    `row`, `col` the image pixel of each pair, `height` the image height.
+    `row`, `col` the image pixel of each pair, `height` the image height, `exact` (static)
+    decide on the snapped vertices (the hard z-buffer) or on the float ones (soft mode).
 
-    **Returns:** `(covered, edges)`: `covered` Bool[N], decided exactly on the snapped
-    vertices (`diffrast._exact`; the same on every machine), and `edges` the floating-point
+    **Returns:** `(covered, edges)`: `covered` Bool[N], and `edges` the floating-point
     `edge_functions` at the pixel centres (for depth and barycentrics).
+
+    With `exact`, the decision is made on the snapped vertices in integer arithmetic
+    (`diffrast._exact`): the same on every machine, so hard coverage is watertight. Soft
+    mode needs the opposite: its inside/outside flag picks the sign of the signed distance
+    and the barycentrics' clamping, which are continuous in the vertices only if the flag
+    agrees with the float geometry they are computed from (a snapped flag makes the image
+    jump by ~d²/σ within 1/512 px of an edge, enough to stall Levenberg–Marquardt). Soft
+    coverage is a probability, 1/2 on an edge for both triangles that share it, so no fill
+    rule is needed for watertightness there.
 
     The rule, for either winding: a centre strictly inside every edge is covered; a centre
     exactly on an edge is covered only if that edge is a "top" or "left" edge. With the
@@ -261,6 +284,8 @@ def covers(tris: Triangles, tri: Int[Array, " N"], row: Int[Array, " N"], col: I
     x, y = gather_corners(tris.x, tri), gather_corners(tris.y, tri)
     px, py = pixel_centres(row, col, height, dtype)
     e = edge_functions(x, y, px, py)
+    if not exact:
+        return _covers_float(x, y, tris.area2[tri], e), e
     xq, yq = gather_corners(tris.xq, tri), gather_corners(tris.yq, tri)
     code = tris.code[tri]
     s = (code & 3) - 1
@@ -282,3 +307,18 @@ def covers(tris: Triangles, tri: Int[Array, " N"], row: Int[Array, " N"], col: I
         inside = (side > 0) | ((side == 0) & owned)
         covered = inside if covered is None else covered & inside
     return covered, e
+
+
+def _covers_float(x: tuple, y: tuple, area2: Float[Array, " N"], e: tuple) -> Bool[Array, " N"]:
+    """The top-left rule of `covers` on the float vertices and edge functions `e`."""
+    s = jnp.sign(area2)
+    covered = None
+    for i in range(3):
+        a, b = (i + 1) % 3, (i + 2) % 3
+        dx = (x[b] - x[a]) * s
+        dy = (y[b] - y[a]) * s
+        owned = (dy < 0) | ((dy == 0) & (dx < 0))
+        es = e[i] * s
+        inside = (es > 0) | ((es == 0) & owned)
+        covered = inside if covered is None else covered & inside
+    return covered

@@ -163,17 +163,18 @@ def _radius_px(settings: RenderSettings, width: int, height: int):
     return r_ndc * (min(width, height) / 2)
 
 
-def _triangles(scene: Scene, cull: bool):
+def _triangles(scene: Scene, settings: RenderSettings):
     cam = scene.camera
     world = tf.transform_points(scene.model, scene.mesh.vertices)
     clip = tf.transform_points_homogeneous(cam.projection @ cam.view, world)
-    return setup_triangles(clip, scene.mesh.faces, cam.width, cam.height, cull)
+    return setup_triangles(clip, scene.mesh.faces, cam.width, cam.height,
+                           settings.cull_backfaces, exact=settings.mode == "hard")
 
 
 @eqx.filter_jit
 def _fragments_needed(scene: Scene, settings: RenderSettings) -> Float[Array, ""]:
     cam = scene.camera
-    tris = _triangles(scene, settings.cull_backfaces)
+    tris = _triangles(scene, settings)
     bounds = pixel_bounds(tris, cam.width, cam.height, _radius_px(settings, cam.width, cam.height))
     return jnp.sum(bounds.count.astype(jnp.float32))
 
@@ -235,7 +236,7 @@ def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -
     cam = scene.camera
     width, height = cam.width, cam.height
     cull = settings.cull_backfaces
-    tris = _triangles(scene, cull)
+    tris = _triangles(scene, settings)
     radius = _radius_px(settings, width, height)
     slots = expand_fragments(pixel_bounds(tris, width, height, radius), width, height, capacity)
     surface = prepare_surface(scene.mesh, scene.model, cam, scene.material, scene.lights,

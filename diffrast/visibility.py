@@ -121,7 +121,7 @@ def soft_candidates(
     def body(zmax, x):
         tri, row, col, pixel, valid = x
         px, py = pixel_centres(row, col, height, dtype)
-        inside, _ = covers(tris, tri, row, col, height)
+        inside, _ = covers(tris, tri, row, col, height, exact=False)  # see `covers`
         frags = make_fragments(tris, tri, px, py, inside, distance=True, ndc_depth=True)
         near_enough = inside | (-frags.signed_dist2 <= r2)
         cand = valid & near_enough & (frags.z_ndc >= -1) & (frags.z_ndc <= 1)
