@@ -161,6 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_usage(sys.stderr)
         _error("a command is required (render, fit, demo)")
         return 2
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in result.json
     return args.func(args)
 
 

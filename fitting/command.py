@@ -188,6 +188,9 @@ def run_fit(args: argparse.Namespace) -> int:
     try:
         write_outputs(out, result, spec, targets, cameras=cameras, target_files=args.target,
                       extra={"seed": args.seed, "mode": mode,
+                             "converged": result.converged,
+                             "command_line": [PROG, *getattr(args, "argv", sys.argv[1:])],
+                             "versions": _versions(),
                              "command_wall_time_s": time.perf_counter() - start})
     except OSError as e:
         _error(f"cannot write to {out}: {e.strerror or e}")
@@ -196,7 +199,41 @@ def run_fit(args: argparse.Namespace) -> int:
     print(f"{result.steps} steps ({result.stopped}), loss {result.initial_loss:.4g} -> "
           f"{result.loss:.4g}, {result.seconds:.1f} s")
     print(f"wrote {out}/ (result.json, fitted.toml, comparison.png, loss.png, progress.gif)")
-    return 0
+    return _fit_exit_code(result)
+
+
+EXIT_NOT_CONVERGED = 3
+EXIT_INTERRUPTED = 130
+
+
+def _fit_exit_code(result) -> int:
+    """0 for a converged fit; 130 after Ctrl-C (best values so far written); 3 when it did
+    not converge (step budget spent, non-finite or diverging loss), with a one-line note."""
+    if result.converged:
+        return 0
+    if result.stopped == "interrupted":
+        _error(f"interrupted after {result.steps} steps: wrote the best values so far "
+               f"(result.json: \"stopped\": \"interrupted\")")
+        return EXIT_INTERRUPTED
+    reason = {"max_steps": "it used all --steps", "nan": "the loss became non-finite",
+              "diverged": "the loss diverged"}.get(result.stopped, result.stopped)
+    _error(f"the fit did not converge ({reason}); the best values so far are written, "
+           f"with \"stopped\": \"{result.stopped}\" in result.json")
+    return EXIT_NOT_CONVERGED
+
+
+def _versions() -> dict:
+    """Versions of what determines a fit's numbers (for result.json)."""
+    import platform
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in ("diffrast", "jax", "jaxlib", "equinox", "optimistix", "lineax", "numpy"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -220,4 +257,4 @@ def run_demo(args: argparse.Namespace) -> int:
           f"{result.loss:.3g}; total {time.perf_counter() - start:.1f} s")
     print(f"outputs in {folder}/: result.json, fitted.toml, comparison.png, loss.png, "
           f"progress.gif, target.png, initial.toml")
-    return 0
+    return _fit_exit_code(result)

@@ -17,12 +17,19 @@ keeps the best `(y, loss)` seen.
 Stopping: the solver's own Cauchy test (`terminate`), `max_steps`, `patience` steps without
 a relative improvement of `min_improvement` (improvements below 1e-10 of the first loss are
 rounding noise and do not count), or a fragment overflow (`stopped = "overflow"`,
-the caller re-plans the capacity and continues).
+the caller re-plans the capacity and continues). A fit never reports a failure as a success:
+a non-finite loss stops it (`"nan"`), so does a loss above `DIVERGED` times the first one
+(`"diverged"`), and Ctrl-C (SIGINT) during the loop finishes the step in flight and stops
+(`"interrupted"`; a second Ctrl-C raises `KeyboardInterrupt` at once). In every case the
+best point seen so far is returned. `SUCCESS` lists the stops that count as converged.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
+import signal
 import sys
 import threading
 import time
@@ -37,7 +44,10 @@ from .objective import Objective, lsq_fn, scalar_fn
 from .solvers import is_least_squares
 
 __all__ = ["RunResult", "run", "run_batch", "function_for", "final_jacobian",
-           "compile_step", "compile_jacobian", "in_background"]
+           "compile_step", "compile_jacobian", "in_background", "SUCCESS", "interruptible"]
+
+SUCCESS = ("converged", "plateau")
+DIVERGED = 1e3
 
 _OPTIONS: dict = {}
 _TAGS: frozenset = frozenset()
@@ -114,7 +124,8 @@ class RunResult:
     `"max_steps"`, `"plateau"`, `"overflow"`); `seconds` wall time; `result` the solver's
     result message; `overflow_y` where the fragment capacity overflowed; `state` the final
     solver state (its linearisation gives the Jacobian at `y` for least-squares solvers, see
-    `final_jacobian`).
+    `final_jacobian`). `stopped` is also `"nan"`, `"diverged"` or `"interrupted"` (see the
+    module docstring); only those in `SUCCESS` are a converged fit.
     """
 
     y: np.ndarray
@@ -130,6 +141,43 @@ class RunResult:
     y_is_state_point: bool = False
     overflow_y: np.ndarray | None = None
     result: str = "successful"
+
+
+class _Interrupt:
+    """Set by the SIGINT handler of `interruptible`; read between solver steps."""
+
+    requested = False
+
+
+@contextlib.contextmanager
+def interruptible():
+    """While active (main thread only; elsewhere a no-op), a first Ctrl-C only asks the loop
+    to stop after the step in flight (`_Interrupt.requested`); a second one raises
+    `KeyboardInterrupt`. Never raising inside a compiled call or a compilation keeps XLA's
+    state intact (an exception there can crash the interpreter at exit)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if _Interrupt.requested:
+            raise KeyboardInterrupt
+        _Interrupt.requested = True
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def interrupted() -> bool:
+    """Whether Ctrl-C asked the fit to stop (cleared by `clear_interrupt`)."""
+    return _Interrupt.requested
+
+
+def clear_interrupt() -> None:
+    _Interrupt.requested = False
 
 
 def _progress(total: int, desc: str, show: bool | None):
@@ -175,12 +223,21 @@ def run(objective: Objective, solver, y0, *, max_steps: int = 50, patience: int 
     steps = 0
     try:
         for steps in range(1, max_steps + 1):
+            if interrupted():
+                stopped, steps = "interrupted", steps - 1
+                break
             y_in = y
             y, state, aux = _step(solver, fn, y, objective, state)
             if bool(aux.overflow):
                 stopped, overflow_y = "overflow", np.asarray(y_in)
                 break
             loss = float(aux.loss)
+            if not math.isfinite(loss):
+                stopped, result = "nan", "the loss became non-finite"
+                break
+            if losses and loss > DIVERGED * losses[0]:
+                stopped, result = "diverged", f"the loss grew above {DIVERGED:g}x the first"
+                break
             first_aux = aux if first_aux is None else first_aux
             losses.append(loss)
             if loss < best_loss:
@@ -208,11 +265,11 @@ def run(objective: Objective, solver, y0, *, max_steps: int = 50, patience: int 
     finally:
         bar.close()
     at_state = False
-    if is_least_squares(solver) and losses and stopped != "overflow":
+    if is_least_squares(solver) and losses and stopped not in ("overflow", "nan", "diverged"):
         # The Gauss-Newton family keeps the last accepted point with its residuals,
         # linearisation and aux in the state: it is at least as good as anything seen.
         state_loss = float(state.aux.loss)
-        if state_loss <= best_loss and not bool(state.aux.overflow):
+        if state_loss <= best_loss and not bool(state.aux.overflow) and math.isfinite(state_loss):
             best_y, best_loss, best_aux, at_state = np.asarray(y), state_loss, state.aux, True
     return RunResult(y=best_y, loss=best_loss, losses=losses, frames=frames, steps=steps,
                      stopped=stopped, seconds=time.perf_counter() - start, aux=best_aux,
@@ -311,6 +368,9 @@ def run_batch(objective: Objective, solver, ys, *, max_steps: int = 20,
     steps = 0
     try:
         for steps in range(1, max_steps + 1):
+            if interrupted():
+                stopped, steps = "interrupted", steps - 1
+                break
             y_in = np.asarray(ys)
             ys, states, aux = _batch_step(solver, fn, ys, objective, states)
             if bool(jnp.any(aux.overflow)):

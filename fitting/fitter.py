@@ -72,6 +72,9 @@ class FitResult:
     `frames` uint8 renders of view 0 during the fit; `renders`/`initial_renders` RGB images
     per view at `y`/`y0`; `steps`, `stopped`, `result`, `solver`, `seconds`;
     `uncertainty` (`fitting.Uncertainty`, or None); `start_losses` the multi-start losses.
+    `stopped` says why the fit ended; `converged` is True only for the stops in
+    `fitting.driver.SUCCESS` (a solver convergence test or a plateau), never for
+    `"max_steps"`, `"nan"`, `"diverged"` or `"interrupted"`.
     """
 
     objective: Objective
@@ -95,6 +98,10 @@ class FitResult:
     @property
     def space(self):
         return self.objective.space
+
+    @property
+    def converged(self) -> bool:
+        return self.stopped in driver.SUCCESS
 
     def values(self, y=None) -> dict[str, float]:
         """`{label: value}` in user units at `y` (default: the fitted point)."""
@@ -174,6 +181,19 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
     stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
     the stage's first loss. `callback(step, y, loss, aux)` runs after every step.
     """
+    driver.clear_interrupt()
+    with driver.interruptible():
+        return _fit(objective, solver=solver, steps=steps, schedule=schedule, y0=y0,
+                    starts=starts, start_steps=start_steps, spread=spread, seed=seed,
+                    patience=patience, min_improvement=min_improvement, loss_rtol=loss_rtol,
+                    frame_every=frame_every, progress=progress, uncertainty=uncertainty,
+                    rtol=rtol, atol=atol, learning_rate=learning_rate, margin=margin,
+                    callback=callback)
+
+
+def _fit(objective, *, solver, steps, schedule, y0, starts, start_steps, spread, seed,
+         patience, min_improvement, loss_rtol, frame_every, progress, uncertainty, rtol, atol,
+         learning_rate, margin, callback) -> FitResult:
     start = time.perf_counter()
     name, solver_obj = _solver(solver, rtol, atol, learning_rate)
     space = objective.space
@@ -231,7 +251,14 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
                 break
             obj = obj.replan(np.stack([np.asarray(y), run.overflow_y]), 2 * margin)
         stage_ends.append(len(losses))
+        if stopped in ("nan", "diverged", "interrupted"):
+            break
     if last is None:
+        if stopped == "interrupted":
+            raise KeyboardInterrupt
+        if stopped == "nan":
+            raise FloatingPointError("fit: the loss is not finite at the initial point (check "
+                                     "the targets for NaN/inf and the scene's values)")
         raise RuntimeError("fit: no step could be taken (fragment capacity kept overflowing)")
     if ys is not None or initial_aux is None:
         _, initial_aux = evaluate(obj, y_init)
@@ -241,7 +268,8 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
     if uncertainty:
         rJ = driver.final_jacobian(last)
         r, J = rJ if rJ is not None else jacobian(obj, y)
-        unc = from_jacobian(space, y, r, J, obj.effective_count())
+        unc = from_jacobian(space, y, r, J, obj.effective_count(),
+                            quantization=obj.quantization(last.aux))
     to_np = lambda aux: [np.asarray(jax.device_get(x)) for x in aux.rgb]  # noqa: E731
     return FitResult(objective=obj, solver=name, y0=y_init, y=np.asarray(y, np.float64),
                      initial_loss=float(initial_aux.loss), loss=float(last.loss),

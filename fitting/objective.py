@@ -57,16 +57,36 @@ def trace_count() -> int:
 
 
 class Target(eqx.Module):
-    """One target image: `rgb` `[H W 3]` and an optional `mask` `[H W]` in [0, 1]."""
+    """One target image: `rgb` `[H W 3]` and an optional `mask` `[H W]` in [0, 1].
+
+    `levels` is the number of quantisation steps of the stored image (255 for 8-bit, 65535
+    for 16-bit; 0 for a float image): the standard errors account for the rounding error it
+    implies (`fitting.uncertainty`). Integer images (uint8, uint16) are scaled to [0, 1] and
+    get their `levels` automatically. It is an array leaf (`step` = 1/levels, 0 for none), so
+    targets of any bit depth share one compiled fit.
+    """
 
     rgb: Float[Array, "H W 3"]
     mask: Float[Array, "H W"] | None
+    step: Float[Array, ""]
 
-    def __init__(self, image, mask=None, *, dtype=None):
+    def __init__(self, image, mask=None, *, dtype=None, levels: int | None = None):
         image = jnp.asarray(image)
+        if jnp.issubdtype(image.dtype, jnp.integer):
+            top = 255 if image.dtype == jnp.uint8 else 65535 if image.dtype == jnp.uint16 else 0
+            if top == 0:
+                raise ValueError(f"Target(image=...): integer images must be uint8 or uint16; "
+                                 f"got {image.dtype}")
+            levels = top if levels is None else levels
+            image = image.astype(jnp.float32) / top
+        if levels is not None and (not isinstance(levels, int) or isinstance(levels, bool)
+                                   or levels < 0):
+            raise ValueError(f"Target(levels=...) must be a non-negative int (255 for 8-bit, "
+                             f"65535 for 16-bit, 0 for float); got {levels!r}")
         dtype = dtype or (image.dtype if jnp.issubdtype(image.dtype, jnp.floating)
                           else jnp.float32)
         image = image.astype(dtype)
+        self.step = jnp.asarray(1.0 / levels if levels else 0.0, dtype)
         if image.ndim != 3 or image.shape[-1] not in (3, 4):
             raise ValueError(f"Target(image=...) must have shape (H, W, 3) or (H, W, 4); got "
                              f"{image.shape}")
@@ -179,7 +199,9 @@ def _prepare_targets(space: ParamSpace, targets: Sequence) -> list[Target]:
         if t.size != (v.width, v.height):
             raise ValueError(f"Objective: targets[{k}] is {t.size[0]}x{t.size[1]} but view {k} "
                              f"renders {v.width}x{v.height}")
-    return [Target(t.rgb.astype(dtype), None if t.mask is None else t.mask.astype(dtype))
+    return [eqx.tree_at(lambda x: x.step, Target(t.rgb.astype(dtype),
+                                                 None if t.mask is None else t.mask.astype(dtype)),
+                        t.step.astype(dtype))
             for t in targets]
 
 
@@ -263,6 +285,30 @@ class Objective(eqx.Module):
             if t.mask is not None and self.loss.silhouette:
                 m += h * w
         return m
+
+    def quantization(self, aux: Aux) -> tuple[np.ndarray, np.ndarray] | None:
+        """`(x, scale)` (`[m]` each) for the standard errors' rounding term: `x` the render at
+        the fit in quantisation steps of the target (the continuous value the target rounded)
+        and `scale` the change of each residual per step (0 where the target is not
+        quantised, masked out, and on silhouette residuals). None when no target is quantised
+        or the loss is not the plain one (pyramid or robust residuals mix pixels)."""
+        steps = [float(t.step) for t in self.targets]
+        if not any(steps) or self.loss.pyramid_levels > 1 or self.loss.robust != "l2":
+            return None
+        xs, scales = [], []
+        weight = float(self.loss.rgb_weight)
+        for t, rgb, step in zip(self.targets, aux.rgb, steps):
+            rgb = np.asarray(rgb, np.float64)
+            mask = 1.0 if t.mask is None else np.asarray(t.mask, np.float64)[..., None]
+            levels = round(1 / step) if step else 0  # `step` is stored in the fit's dtype
+            xs.append((rgb * levels).ravel())
+            scales.append(np.broadcast_to(weight * (1 / levels if levels else 0.0) * mask,
+                                          rgb.shape).ravel())
+            if t.mask is not None and self.loss.silhouette:
+                n = t.mask.size
+                xs.append(np.zeros(n))
+                scales.append(np.zeros(n))
+        return np.concatenate(xs), np.concatenate(scales)
 
     def effective_count(self) -> float:
         """Residuals that carry information: masked-out RGB residuals are not counted

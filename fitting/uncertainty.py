@@ -14,6 +14,22 @@ e.g. ka together with the ambient intensity) give `inf` standard errors for ever
 they involve, and `rank` reports the identifiable dimension. These are the errors of the
 linearised model with independent, equal-variance pixel noise; with a pyramid or a robust
 loss they are indicative only.
+
+Quantised targets. An 8-bit (or 16-bit) target is the true image rounded to `L` levels, and
+that rounding error is not independent noise: pixels of equal intensity share the same error
+(a flat region shares one), so the plain estimate above can be many standard errors off. The
+rounding error of a pixel whose continuous value is `x` levels is the sawtooth
+`q(x) = round(x) − x`; modelling the unknown sub-level offset of the whole image as a
+uniformly random phase `u` (`q_i = saw(x_i + u)`) gives the exact covariance
+`Cov(q_i, q_j) = R(x_i − x_j)` with `R(Δ) = Σ_{k≥1} cos(2πkΔ) / (2π²k²)` (`R(0) = 1/12`).
+Its effect on the estimate `δy ≈ −A q`, `A = (JᵀJ)⁻¹Jᵀ`, is then
+
+    cov_q = Σ_k 1/(2π²k²) · (A c_k c_kᵀ Aᵀ + A s_k s_kᵀ Aᵀ),   c_k = a ⊙ cos(2πk x), s_k = a ⊙ sin(2πk x)
+
+(`a` the residual change per level, 64 terms), and the independent part keeps only the
+variance left after the rounding's own `a²/12`: `cov_y = max(s² − ⟨a²⟩/12, 0)·(JᵀJ)⁻¹ +
+cov_q`. `tests/test_uncertainty_calibration.py` checks over seeded fits to 8-bit, 16-bit and
+noisy targets that `|error| / stderr < 3` in at least 95 % of cases.
 """
 
 from __future__ import annotations
@@ -64,6 +80,9 @@ def _jacobian(y, objective):
     return r, J
 
 
+_residuals = eqx.filter_jit(residual_fn)
+
+
 @eqx.filter_jit
 def _user_jacobian(space, y):
     return space.user_vector(y), jax.jacfwd(space.user_vector)(y)
@@ -81,9 +100,26 @@ def jacobian(objective: Objective, y) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(r), np.asarray(J)
 
 
-def from_jacobian(space: ParamSpace, y, r, J, m: float) -> Uncertainty:
+_HARMONICS = 64
+
+
+def _rounding_covariance(A: np.ndarray, x: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """`cov_q` of the module docstring: `A` `[n m]`, `x` levels `[m]`, `a` residual per level."""
+    cov = np.zeros((A.shape[0], A.shape[0]))
+    used = a != 0
+    A, x, a = A[:, used], x[used], a[used]
+    phase = 2 * np.pi * np.mod(x, 1.0)
+    for k in range(1, _HARMONICS + 1):
+        c = A @ (a * np.cos(k * phase))
+        s = A @ (a * np.sin(k * phase))
+        cov += (np.outer(c, c) + np.outer(s, s)) / (2 * np.pi**2 * k**2)
+    return cov
+
+
+def from_jacobian(space: ParamSpace, y, r, J, m: float, quantization=None) -> Uncertainty:
     """Standard errors from residuals `r`, Jacobian `J` at `y` and `m` informative residuals
-    (see the module docstring)."""
+    (see the module docstring). `quantization` is `(x, a)` from
+    `Objective.quantization` (None: the targets are not quantised)."""
     r = np.asarray(r, np.float64)
     J = np.asarray(J, np.float64)
     n = J.shape[1]
@@ -101,6 +137,15 @@ def from_jacobian(space: ParamSpace, y, r, J, m: float) -> Uncertainty:
     keep = w > _RANK_RTOL * max(float(w.max()), 0.0)
     inv = (V[:, keep] / w[keep]) @ V[:, keep].T
     cov_y = s2 * inv / np.outer(d_safe, d_safe)
+    if quantization is not None:
+        x, a = (np.asarray(v, np.float64) for v in quantization)
+        if x.shape != r.shape or a.shape != r.shape:
+            raise ValueError(f"from_jacobian: quantization arrays must have shape {r.shape}")
+        rounding = float(np.sum(a**2)) / 12 / max(m, 1)
+        A = (inv / np.outer(d_safe, d_safe)) @ J.T
+        if 0 < s2 < np.inf:
+            cov_y = max(s2 - rounding, 0.0) / s2 * cov_y
+        cov_y = cov_y + _rounding_covariance(A, x, a)
     weak = dead | (np.abs(V[:, ~keep]) > 1e-6).any(axis=1)
     values, G = user_jacobian(space, y)
     cov_u = G @ cov_y @ G.T
@@ -115,4 +160,6 @@ def from_jacobian(space: ParamSpace, y, r, J, m: float) -> Uncertainty:
 def standard_errors(objective: Objective, y) -> Uncertainty:
     """Standard errors at `y` (the optimum) with a forward-mode Jacobian."""
     r, J = jacobian(objective, y)
-    return from_jacobian(objective.space, y, r, J, objective.effective_count())
+    _, aux = _residuals(jnp.asarray(y, objective.space.dtype), objective)
+    return from_jacobian(objective.space, y, r, J, objective.effective_count(),
+                         quantization=objective.quantization(aux))

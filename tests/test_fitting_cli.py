@@ -33,12 +33,20 @@ def test_fit_end_to_end(files, capsys):
     out = files / "out"
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      "--free", "material", "--steps", "8", "-o", str(out)])
-    assert code == 0, capsys.readouterr().err
+    captured = capsys.readouterr()
+    err = captured.err
+    assert code in (0, 3), err
     for name in ("result.json", "fitted.toml", "comparison.png", "loss.png", "progress.gif",
                  "fitted_view0.png", "initial_view0.png"):
         assert (out / name).is_file(), name
     result = json.loads((out / "result.json").read_text())
     assert result["solver"] == "lm" and result["iterations"] >= 1
+    # Exit 0 only for a converged fit; 3 (with a one-line note) when the steps ran out.
+    assert code == (0 if result["converged"] else 3), (code, result["stopped"])
+    assert result["converged"] == (result["stopped"] in ("converged", "plateau"))
+    assert ("did not converge" in err) == (code == 3)
+    assert result["command_line"][:2] == ["diffrast", "fit"]
+    assert result["versions"]["jax"] and result["seed"] == 0
     assert result["final_loss"] < result["initial_loss"]
     assert result["free"] == ["material.ka", "material.kd", "material.ks", "material.shininess"]
     ks = result["parameters"]["material.ks"]
@@ -51,7 +59,7 @@ def test_fit_end_to_end(files, capsys):
     assert result["fitted"]["material"]["ks"] == pytest.approx(ks["value"])
     assert cli.main(["render", str(out / "fitted.toml"), "-o", str(out / "again.png")]) == 0
     assert dr.load_image(out / "comparison.png").shape[1] > 4 * SIZE
-    stdout = capsys.readouterr().out
+    stdout = captured.out + capsys.readouterr().out
     assert "material.ks" in stdout and str(out) in stdout
 
 
@@ -60,9 +68,9 @@ def test_fit_writes_the_pose_back_into_transform(files, tmp_path):
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      "--free", "pose.translation", "--steps", "1", "--mode", "hard", "-o",
                      str(out)])
-    assert code == 0
     fitted = sf.load_scene_file(out / "fitted.toml")
     result = json.loads((out / "result.json").read_text())
+    assert code == 3 and result["stopped"] == "max_steps"  # one step: written, not converged
     assert list(fitted.transform.translation) == pytest.approx(
         result["parameters"]["transform.translation"]["value"], abs=1e-6)
     assert fitted.transform.scale == pytest.approx((1.0, 1.0, 1.0))

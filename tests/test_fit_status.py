@@ -1,0 +1,87 @@
+"""Fits never lie: non-convergence, non-finite losses and Ctrl-C are reported as such.
+
+A light fit (tests/helpers.py) is driven into each failure: too few steps (`max_steps`), a
+NaN in the target (`nan` at the first step: an error from `fit`, `stopped = "nan"` from the
+driver), Ctrl-C during the fit (`interrupted`, through the real SIGINT handler when
+the test runs in the main thread, and through the flag the handler sets otherwise). Each
+result keeps the best values seen and says that it did not converge; `converged` is True
+only for a fit that passed its convergence test.
+"""
+
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+
+import fitting as ft
+from fitting import driver
+from helpers import light_problem
+
+
+@pytest.fixture(scope="module")
+def problem():
+    space, objective = light_problem()
+    y_true = np.full(space.size, 0.1)
+    target = ft.render_views(objective, y_true)[0][..., :3]
+    return space, objective.with_targets([target]), y_true
+
+
+def _fit(objective, space, **kw):
+    options = dict(solver="lm", steps=30, y0=np.zeros(space.size), patience=30,
+                   frame_every=0, progress=False, uncertainty=False, rtol=1e-10, atol=1e-12)
+    options.update(kw)
+    return ft.fit(objective, **options)
+
+
+def test_a_converged_fit_says_so(problem):
+    space, objective, _ = problem
+    result = _fit(objective, space, loss_rtol=1e-12)
+    assert result.converged and result.stopped in driver.SUCCESS
+
+
+def test_too_few_steps_is_not_convergence(problem):
+    space, objective, _ = problem
+    result = _fit(objective, space, steps=2)
+    assert result.stopped == "max_steps" and not result.converged
+    assert result.loss < result.initial_loss  # the best point so far is kept
+
+
+def test_a_nan_target_is_an_error_not_a_converged_fit(problem):
+    space, objective, _ = problem
+    target = np.asarray(objective.targets[0].rgb).copy()
+    target[3, 4, 1] = np.nan
+    with pytest.raises(FloatingPointError, match="not finite"):
+        _fit(objective.with_targets([target]), space)
+
+
+def test_the_driver_stops_on_a_non_finite_loss(problem):
+    space, objective, _ = problem
+    bad = objective.with_targets([np.full(np.shape(objective.targets[0].rgb), np.nan,
+                                          np.float32)])
+    run = driver.run(bad, ft.solvers.make_solver("lm"), np.zeros(space.size), max_steps=5,
+                     progress=False, frame_every=0)
+    assert run.stopped == "nan" and run.losses == [] and run.steps == 1
+    np.testing.assert_array_equal(run.y, np.zeros(space.size))  # nothing better was seen
+
+
+def test_ctrl_c_stops_within_a_step_and_keeps_the_best_values(problem):
+    space, objective, y_true = problem
+    main = threading.current_thread() is threading.main_thread()
+    before = signal.getsignal(signal.SIGINT)
+
+    def interrupt(step, y, loss, aux):
+        if step == 2:
+            if main:  # the real signal, through the fit's SIGINT handler
+                os.kill(os.getpid(), signal.SIGINT)
+            else:  # what that handler does, where signals cannot be handled
+                driver._Interrupt.requested = True
+
+    result = _fit(objective, space, callback=interrupt)
+    assert result.stopped == "interrupted" and not result.converged
+    assert result.steps == 2 and len(result.losses) == 2
+    assert result.loss <= min(result.losses)
+    assert signal.getsignal(signal.SIGINT) is before  # the handler is restored
+    again = _fit(objective, space, loss_rtol=1e-12)
+    assert again.converged  # a new fit starts with the request cleared
