@@ -38,6 +38,17 @@ def safe_divide(num: Array, den: Array) -> Array:
     return jnp.where(ok, num / jnp.where(ok, den, 1), 0)
 
 
+def floored_reciprocal(den: Array) -> Array:
+    """`1 / max(den, eps)` with `eps` the dtype's machine epsilon, as a select.
+
+    For a denominator that is ≥ 0 by construction but may reach 0 (point-light attenuation at
+    distance 0): the value stays finite (at most `1/eps`) and so does the gradient (0 below the
+    floor, at most `1/eps²` above it), so `0 · att` terms are 0, never NaN.
+    """
+    floor = jnp.finfo(jnp.result_type(den)).eps
+    return 1 / jnp.where(den > floor, den, floor)
+
+
 def safe_pow(base: Array, exponent: Array) -> Array:
     """`max(base, 0) ** exponent` for `exponent > 0`; exactly 0 (finite gradients) at base ≤ 0.
 

@@ -16,6 +16,13 @@ surface towards the light, `att = 1`. Ambient lights add `ka·I_a`. Any number o
 specular term is not modulated by the object colour (the lecture's "colour of the light source").
 All values are linear RGB; every vector is normalised NaN-safely (a light exactly on the
 surface contributes nothing instead of NaN).
+
+Singular point lights: the attenuation denominator is floored at the dtype's machine epsilon,
+`att = 1/max(c + l·d + q·d², eps)`, so with `c = 0` a light at distance `d → 0` saturates the
+colour (clamped to 1) instead of dividing by zero, and at `d = 0` exactly (a light sitting on a
+vertex or shaded point, e.g. attenuation `(0, 0, 1)` under Gouraud shading) the light direction
+is undefined and the light contributes nothing there. Values, `jax.grad` and `jax.jvp` stay
+finite at that point (and a NaN never leaks through a hidden vertex into other pixels).
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import _vec as V
-from ._numerics import as_float, clamp, ramp, safe_normalize, safe_pow
+from ._numerics import as_float, clamp, floored_reciprocal, ramp, safe_normalize, safe_pow
 
 SPECULAR_MODELS = ("blinn", "phong")
 
@@ -162,7 +169,7 @@ def illuminate_vec(points: V.Vec3, normals: V.Vec3, eye: Float[Array, "3"], c_ob
             l_vec = V.normalize(to_light)
             d = V.norm(to_light)
             c, lin, q = light.attenuation[0], light.attenuation[1], light.attenuation[2]
-            att = 1 / (c + lin * d + q * d * d)
+            att = floored_reciprocal(c + lin * d + q * d * d)  # finite at d = 0, see above
         else:
             l_vec = V.const(safe_normalize(light.direction))
             att = 1.0

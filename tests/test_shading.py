@@ -185,3 +185,77 @@ def test_texture_sampling_bilinear_and_orientation():
     np.testing.assert_allclose(got[0], [1, 0, 0])  # texel centre of the top-left texel
     np.testing.assert_allclose(got[1], [0, 0, 1])
     np.testing.assert_allclose(got[2], [0.25, 0, 0.25])
+
+
+def _light_on_point_fn():
+    """Sum of the illumination of two points, the first exactly at the point light."""
+    P = jnp.array([[0.0, 0.0, 0.0], [0.3, 0.2, 0.0]])
+    N = jnp.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+
+    def f(light_pos, attenuation, intensity):
+        lights = (dr.PointLight(light_pos, intensity=intensity, attenuation=attenuation),)
+        out = dr.illuminate(P, N, jnp.array([0.0, 0.0, 2.0]), jnp.ones((2, 3)), dr.Material(),
+                            lights)
+        return jnp.sum(out)
+
+    return f
+
+
+def test_point_light_on_a_point_is_nan_free_in_values_grad_and_jvp():
+    """Attenuation (0, 0, 1) and d = 0: 1/(q·d²) was inf, and 0·inf = NaN in value and grads."""
+    f = _light_on_point_fn()
+    args = (jnp.zeros(3), jnp.array([0.0, 0.0, 1.0]), jnp.array(0.05))
+    val = f(*args)
+    grads = jax.grad(f, argnums=(0, 1, 2))(*args)
+    _, tangent = jax.jvp(f, args, (jnp.array([0.3, -0.2, 0.5]), jnp.array([0.1, 0.2, 0.3]),
+                                   jnp.array(1.0)))
+    assert np.isfinite(val) and np.isfinite(tangent)
+    assert all(np.all(np.isfinite(g)) for g in grads)
+    # The documented value: at d = 0 the light adds nothing to that point; the other point
+    # (d ≈ 0.36, not saturated with intensity 0.05) gets the plain 1/(q·d²) attenuation.
+    p = np.array([0.3, 0.2, 0.0])
+    d = np.linalg.norm(p)
+    mat = {"ka": 0.1, "kd": 0.7, "ks": 0.4, "shininess": 32.0, "specular": "blinn"}
+    light = {"type": "point", "position": [0.0, 0.0, 0.0], "color": [1.0, 1.0, 1.0],
+             "intensity": 0.05, "attenuation": [0.0, 0.0, 1.0]}
+    expected = numpy_illuminate(p[None], np.array([[0.0, 0.0, 1.0]]), np.array([0.0, 0.0, 2.0]),
+                                np.ones((1, 3)), mat, [light])
+    assert d > 0
+    np.testing.assert_allclose(val, expected.sum(), rtol=1e-12, atol=1e-12)
+
+
+def test_point_light_close_to_a_point_saturates_finitely():
+    """Tiny distances with attenuation (0, 0, 1): the floored denominator keeps grads finite."""
+    f = _light_on_point_fn()
+    for h in (1e-3, 1e-9, 1e-100, 1e-200):
+        args = (jnp.array([0.0, 0.0, h]), jnp.array([0.0, 0.0, 1.0]), jnp.array(0.05))
+        grads = jax.grad(f, argnums=(0, 1, 2))(*args)
+        assert np.isfinite(f(*args))
+        assert all(np.all(np.isfinite(g)) for g in grads), h
+
+
+@pytest.mark.parametrize("corner", ["visible", "hidden"])
+def test_gouraud_render_with_point_light_on_a_vertex_is_nan_free(corner):
+    """A light on a cube corner, attenuation (0, 0, 1), Gouraud shading (vertex colours): the
+    image and its gradient are finite, whether the corner is seen or hidden (forward mode is
+    checked on `illuminate` above; the jvp of a render costs another compile)."""
+    mesh = dr.cube()
+    mesh = dr.Mesh(vertices=mesh.vertices.astype(jnp.float64), faces=mesh.faces)
+    v = np.asarray(mesh.vertices)
+    eye = np.array([2.0, 1.5, 2.5])
+    k = int(np.argmin(np.linalg.norm(v - eye, axis=1)) if corner == "visible"
+            else np.argmax(np.linalg.norm(v - eye, axis=1)))
+    cam = dr.Camera.look_at(jnp.asarray(eye), jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]),
+                            fov_y=40.0, width=8, height=8)
+    settings = dr.RenderSettings(shading="gouraud", capacity=2048)
+
+    def f(light_pos, attenuation):
+        lights = (dr.AmbientLight(intensity=0.2),
+                  dr.PointLight(light_pos, intensity=0.3, attenuation=attenuation))
+        scene = dr.Scene(mesh, cam, lights, dr.Material())
+        return jnp.sum(dr.render(scene, settings).rgb)
+
+    args = (jnp.asarray(v[k]), jnp.array([0.0, 0.0, 1.0]))
+    val, grads = jax.value_and_grad(f, argnums=(0, 1))(*args)
+    assert np.isfinite(val) and val > 0
+    assert all(np.all(np.isfinite(g)) for g in grads)
