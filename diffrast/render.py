@@ -30,7 +30,7 @@ from .blend import hard_blend, soft_blend
 from .camera import Camera
 from .mesh import Mesh
 from .raster import expand_fragments, pixel_bounds, setup_triangles
-from .shading import Material, check_lights
+from .shading import Material, check_lights, check_values
 from .surface import SHADING_MODES, fragment_depth, prepare_surface
 from .visibility import soft_candidates, zbuffer
 
@@ -110,11 +110,7 @@ class RenderSettings(eqx.Module):
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
                 raise ValueError(f"RenderSettings({name}=...) must be a positive int; got {v!r}")
         for name, v in (("sigma", sigma), ("gamma", gamma)):
-            try:
-                if not float(v) > 0:
-                    raise ValueError(f"RenderSettings({name}=...) must be > 0; got {float(v)}")
-            except TypeError:
-                pass
+            check_values(v, f"RenderSettings({name}=...)", gt=0)
         try:
             if not 0 < float(eps) < 0.5:
                 raise ValueError(f"RenderSettings(eps=...) must be in (0, 0.5); got {float(eps)}")
@@ -129,7 +125,9 @@ class RenderSettings(eqx.Module):
         if self.background.shape != (3,):
             raise ValueError(f"RenderSettings(background=...) must have shape (3,); got "
                              f"{self.background.shape}")
-        self.background_depth = as_float(background_depth)
+        check_values(self.background, "RenderSettings(background=...)", ge=0, le=1)
+        self.background_depth = check_values(as_float(background_depth),
+                                             "RenderSettings(background_depth=...)", ge=0)
         self.cull_backfaces = bool(cull_backfaces)
         self.capacity = capacity
         self.chunk = chunk

@@ -30,10 +30,12 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from . import _vec as V
 from ._numerics import as_float, clamp, floored_reciprocal, ramp, safe_normalize, safe_pow
+from .transforms import _concrete
 
 SPECULAR_MODELS = ("blinn", "phong")
 
@@ -52,12 +54,45 @@ def _scalar(x, name: str) -> Array:
     return x
 
 
+def _fmt(value: np.ndarray):
+    return value.tolist() if value.ndim else float(value)
+
+
+def check_values(x: Array, name: str, *, gt=None, ge=None, le=None, nonzero=False) -> Array:
+    """Return `x` after rejecting a concrete value that is not finite or breaks a bound.
+
+    `name` is the argument as the user wrote it, e.g. ``"Material(shininess=...)"``; the error
+    is ``ValueError("Material(shininess=...) must be > 0; got -1.0")``. The rules are the scene
+    file's (`diffrast.scene_file`). Traced values (under jit/grad/vmap) are not checked.
+    """
+    value = _concrete(x)
+    if value is None:
+        return x
+    bounds = " and ".join(f"{op} {b:g}" for op, b in ((">", gt), (">=", ge), ("<=", le))
+                          if b is not None)
+    if value.ndim == 0:
+        rule = f"be {bounds}"
+    else:
+        rule = " and ".join(([f"have every component {bounds}"] if bounds else [])
+                         + (["not be all zero"] if nonzero else []))
+    if not np.all(np.isfinite(value)):
+        raise ValueError(f"{name} must be finite; got {_fmt(value)}")
+    bad = ((gt is not None and np.any(value <= gt)) or (ge is not None and np.any(value < ge))
+           or (le is not None and np.any(value > le)) or (nonzero and not np.any(value)))
+    if bad:
+        raise ValueError(f"{name} must {rule}; got {_fmt(value)}")
+    return x
+
+
 class Material(eqx.Module):
     """Phong material. Coefficients are array leaves (differentiable, never static).
 
     **Fields:** `color` Float[3] (C_obj when the mesh has no vertex colours or texture),
     `ka`, `kd`, `ks` ambient/diffuse/specular coefficients, `shininess` the exponent ns > 0,
     `specular` (static) `"blinn"` (half vector H) or `"phong"` (reflection vector R).
+
+    Concrete values are checked like the scene file's `[material]` (finite, colour in [0, 1],
+    ka/kd/ks ≥ 0, shininess > 0; `ValueError` naming the argument); traced values are not.
     """
 
     color: Float[Array, "3"]
@@ -72,27 +107,36 @@ class Material(eqx.Module):
         if specular not in SPECULAR_MODELS:
             raise ValueError(f"Material(specular=...) must be one of {SPECULAR_MODELS}; "
                              f"got {specular!r}")
-        self.color = _vec3(color, "Material(color=...)")
-        self.ka = _scalar(ka, "Material(ka=...)")
-        self.kd = _scalar(kd, "Material(kd=...)")
-        self.ks = _scalar(ks, "Material(ks=...)")
-        self.shininess = _scalar(shininess, "Material(shininess=...)")
+        self.color = check_values(_vec3(color, "Material(color=...)"), "Material(color=...)",
+                                  ge=0, le=1)
+        self.ka = check_values(_scalar(ka, "Material(ka=...)"), "Material(ka=...)", ge=0)
+        self.kd = check_values(_scalar(kd, "Material(kd=...)"), "Material(kd=...)", ge=0)
+        self.ks = check_values(_scalar(ks, "Material(ks=...)"), "Material(ks=...)", ge=0)
+        self.shininess = check_values(_scalar(shininess, "Material(shininess=...)"),
+                                      "Material(shininess=...)", gt=0)
         self.specular = specular
 
 
 class AmbientLight(eqx.Module):
-    """Uniform ambient light `I_A = color · intensity`."""
+    """Uniform ambient light `I_A = color · intensity` (colour in [0, 1], intensity ≥ 0).
+
+    Lights check concrete values like the scene file's `[[light]]` (`ValueError` naming the
+    argument); traced values are not checked.
+    """
 
     color: Float[Array, "3"]
     intensity: Float[Array, ""]
 
     def __init__(self, color=(1.0, 1.0, 1.0), intensity=1.0):
-        self.color = _vec3(color, "AmbientLight(color=...)")
-        self.intensity = _scalar(intensity, "AmbientLight(intensity=...)")
+        self.color = check_values(_vec3(color, "AmbientLight(color=...)"),
+                                  "AmbientLight(color=...)", ge=0, le=1)
+        self.intensity = check_values(_scalar(intensity, "AmbientLight(intensity=...)"),
+                                      "AmbientLight(intensity=...)", ge=0)
 
 
 class PointLight(eqx.Module):
-    """Point light at world `position`; `attenuation = (c, l, q)` gives `1/(c + l·d + q·d²)`."""
+    """Point light at world `position`; `attenuation = (c, l, q)` gives `1/(c + l·d + q·d²)`
+    (each ≥ 0, not all zero)."""
 
     position: Float[Array, "3"]
     color: Float[Array, "3"]
@@ -101,23 +145,31 @@ class PointLight(eqx.Module):
 
     def __init__(self, position, color=(1.0, 1.0, 1.0), intensity=1.0,
                  attenuation=(1.0, 0.0, 0.0)):
-        self.position = _vec3(position, "PointLight(position=...)")
-        self.color = _vec3(color, "PointLight(color=...)")
-        self.intensity = _scalar(intensity, "PointLight(intensity=...)")
-        self.attenuation = _vec3(attenuation, "PointLight(attenuation=...)")
+        self.position = check_values(_vec3(position, "PointLight(position=...)"),
+                                     "PointLight(position=...)")
+        self.color = check_values(_vec3(color, "PointLight(color=...)"), "PointLight(color=...)",
+                                  ge=0, le=1)
+        self.intensity = check_values(_scalar(intensity, "PointLight(intensity=...)"),
+                                      "PointLight(intensity=...)", ge=0)
+        self.attenuation = check_values(_vec3(attenuation, "PointLight(attenuation=...)"),
+                                        "PointLight(attenuation=...)", ge=0, nonzero=True)
 
 
 class DirectionalLight(eqx.Module):
-    """Light at infinity; `direction` points from the surface towards the light (normalised)."""
+    """Light at infinity; `direction` (non-zero) points from the surface towards the light
+    (normalised)."""
 
     direction: Float[Array, "3"]
     color: Float[Array, "3"]
     intensity: Float[Array, ""]
 
     def __init__(self, direction, color=(1.0, 1.0, 1.0), intensity=1.0):
-        self.direction = _vec3(direction, "DirectionalLight(direction=...)")
-        self.color = _vec3(color, "DirectionalLight(color=...)")
-        self.intensity = _scalar(intensity, "DirectionalLight(intensity=...)")
+        self.direction = check_values(_vec3(direction, "DirectionalLight(direction=...)"),
+                                      "DirectionalLight(direction=...)", nonzero=True)
+        self.color = check_values(_vec3(color, "DirectionalLight(color=...)"),
+                                  "DirectionalLight(color=...)", ge=0, le=1)
+        self.intensity = check_values(_scalar(intensity, "DirectionalLight(intensity=...)"),
+                                      "DirectionalLight(intensity=...)", ge=0)
 
 
 Light = AmbientLight | PointLight | DirectionalLight

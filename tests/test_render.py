@@ -211,3 +211,21 @@ def test_scales_80k_faces_soft_with_gradients_under_1gb():
     peak = (mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes)
     assert cap > 2_000_000  # a real, dense workload (millions of fragment slots)
     assert peak < 1 << 30, f"peak {peak / 2**20:.0f} MiB for {cap} slots"
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"sigma": -1.0}, r"RenderSettings\(sigma=\.\.\.\) must be > 0; got -1\.0"),
+    ({"sigma": 0.0}, r"RenderSettings\(sigma=\.\.\.\) must be > 0; got 0\.0"),
+    ({"sigma": float("inf")}, r"RenderSettings\(sigma=\.\.\.\) must be finite; got inf"),
+    ({"gamma": float("nan")}, r"RenderSettings\(gamma=\.\.\.\) must be finite; got nan"),
+    ({"gamma": -1e-4}, r"RenderSettings\(gamma=\.\.\.\) must be > 0"),
+    ({"background": (0.0, -1.0, 0.0)}, r"RenderSettings\(background=\.\.\.\) must have every"),
+    ({"background_depth": float("inf")}, r"RenderSettings\(background_depth=\.\.\.\) must be"),
+])
+def test_settings_reject_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        dr.RenderSettings(**kwargs)
+
+
+def test_settings_traced_sigma_is_not_checked():
+    assert jax.jit(lambda s: dr.RenderSettings(sigma=s).sigma)(jnp.array(-1.0)) == -1.0

@@ -259,3 +259,71 @@ def test_gouraud_render_with_point_light_on_a_vertex_is_nan_free(corner):
     val, grads = jax.value_and_grad(f, argnums=(0, 1))(*args)
     assert np.isfinite(val) and val > 0
     assert all(np.all(np.isfinite(g)) for g in grads)
+
+
+BAD_API_VALUES = [
+    # (constructor, kwargs, expected message), the scene file's rule in the comment
+    (dr.Material, {"shininess": -1.0}, r"Material\(shininess=\.\.\.\) must be > 0; got -1\.0"),
+    (dr.Material, {"shininess": 0.0}, r"Material\(shininess=\.\.\.\) must be > 0; got 0\.0"),
+    (dr.Material, {"shininess": float("inf")}, r"Material\(shininess=\.\.\.\) must be finite"),
+    (dr.Material, {"ks": -0.1}, r"Material\(ks=\.\.\.\) must be >= 0; got -0\.1"),
+    (dr.Material, {"ka": float("nan")}, r"Material\(ka=\.\.\.\) must be finite; got nan"),
+    (dr.Material, {"color": (1.5, 0.0, 0.0)},
+     r"Material\(color=\.\.\.\) must have every component >= 0 and <= 1; got \[1\.5, 0\.0, 0\.0\]"),
+    (dr.AmbientLight, {"intensity": -1.0}, r"AmbientLight\(intensity=\.\.\.\) must be >= 0"),
+    (lambda **kw: dr.PointLight((0.0, 0.0, 1.0), **kw), {"intensity": -0.5},
+     r"PointLight\(intensity=\.\.\.\) must be >= 0; got -0\.5"),
+    (lambda **kw: dr.PointLight((0.0, 0.0, 1.0), **kw), {"attenuation": (0.0, 0.0, 0.0)},
+     r"PointLight\(attenuation=\.\.\.\) must have every component >= 0 and not be all zero"),
+    (lambda **kw: dr.PointLight((0.0, 0.0, 1.0), **kw), {"attenuation": (1.0, -0.1, 0.0)},
+     r"PointLight\(attenuation=\.\.\.\) must have every component >= 0"),
+    (dr.PointLight, {"position": (0.0, float("inf"), 0.0)},
+     r"PointLight\(position=\.\.\.\) must be finite; got \[0\.0, inf, 0\.0\]"),
+    (dr.DirectionalLight, {"direction": (0.0, 0.0, 0.0)},
+     r"DirectionalLight\(direction=\.\.\.\) must not be all zero"),
+    (lambda **kw: dr.DirectionalLight((0.0, 1.0, 0.0), **kw), {"color": (-0.1, 0.0, 0.0)},
+     r"DirectionalLight\(color=\.\.\.\) must have every component >= 0 and <= 1"),
+]
+
+
+@pytest.mark.parametrize("make, kwargs, message", BAD_API_VALUES)
+def test_api_rejects_what_the_scene_file_rejects(make, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make(**kwargs)
+
+
+@pytest.mark.parametrize("table, key, value, make", [
+    ("material", "shininess", -1.0, lambda v: dr.Material(shininess=v)),
+    ("material", "kd", -1.0, lambda v: dr.Material(kd=v)),
+    ("material", "color", [1.5, 0.0, 0.0], lambda v: dr.Material(color=v)),
+    ("light", "intensity", -1.0, lambda v: dr.AmbientLight(intensity=v)),
+    ("light", "attenuation", [0.0, 0.0, 0.0], lambda v: dr.PointLight((0, 0, 1), attenuation=v)),
+    ("light", "attenuation", [1.0, 0.0, -1.0], lambda v: dr.PointLight((0, 0, 1), attenuation=v)),
+    ("render", "sigma", 0.0, lambda v: dr.RenderSettings(sigma=v)),
+    ("render", "gamma", -1e-4, lambda v: dr.RenderSettings(gamma=v)),
+    ("render", "background", [0.0, 2.0, 0.0], lambda v: dr.RenderSettings(background=v)),
+])
+def test_scene_file_and_api_agree(table, key, value, make):
+    """Each value the scene file rejects is rejected by the Python API too (and vice versa the
+    valid defaults construct fine in both)."""
+    from diffrast import scene_file as sf
+
+    data = {"mesh": {"builtin": "cube"}}
+    if table == "light":
+        light = {"type": "point" if key == "attenuation" else "ambient", key: value}
+        if key == "attenuation":
+            light["position"] = [0.0, 0.0, 1.0]
+        data["light"] = [light]
+    else:
+        data[table] = {key: value}
+    with pytest.raises(sf.SceneFileError):
+        sf.parse_scene(data)
+    with pytest.raises(ValueError, match=rf"\({key}=\.\.\.\) must"):
+        make(value)
+
+
+def test_traced_values_are_not_checked():
+    """Under jit the values are unknown: construction must not fail (nor concretise)."""
+    out = jax.jit(lambda s, i: dr.Material(shininess=s).shininess + dr.AmbientLight(
+        intensity=i).intensity)(jnp.array(-1.0), jnp.array(-1.0))
+    assert out == -2.0
