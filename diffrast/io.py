@@ -139,6 +139,44 @@ def _apply_transform(arrays: dict, matrix: np.ndarray) -> dict:
     return out
 
 
+def _check_obj_indices(path: pathlib.Path) -> None:
+    """Reject OBJ face indices trimesh would misread or report obscurely.
+
+    OBJ indices are 1-based (negative ones count back from the last vertex read so far);
+    trimesh silently turns an index 0 into the last vertex, so it is rejected here, as are
+    indices past the vertex count, with the line number.
+    """
+    n_v, top, top_line = 0, 0, 0
+    with open(path, "rb") as fh:
+        for lineno, line in enumerate(fh, 1):
+            head = line[:2]
+            if head in (b"v ", b"v\t"):
+                n_v += 1
+            elif head in (b"f ", b"f\t"):
+                for token in line.split()[1:]:
+                    try:
+                        index = int(token.split(b"/")[0])
+                    except ValueError:
+                        break  # not ours to judge: trimesh reports what it cannot parse
+                    if index == 0:
+                        raise ValueError(
+                            f"load_mesh: '{path}' line {lineno}: face index 0 is invalid (OBJ "
+                            f"indices start at 1; negative ones count back from the last vertex)"
+                        )
+                    if index < 0 and -index > n_v:
+                        raise ValueError(
+                            f"load_mesh: '{path}' line {lineno}: face index {index} is out of "
+                            f"range (only {n_v} vertices precede it)"
+                        )
+                    if index > top:
+                        top, top_line = index, lineno
+    if top > n_v:
+        raise ValueError(
+            f"load_mesh: '{path}' line {top_line}: face index {top} is out of range (the file "
+            f"has {n_v} vertices)"
+        )
+
+
 def _to_mesh(arrays: dict, dtype: DTypeLike, cast_textures: dict) -> Mesh:
     """A `Mesh` from `_geometry_arrays` output; ``cast_textures`` maps ``id(numpy texture)`` to
     its cast array, so geometries sharing a texture keep sharing it (see `merge_meshes`)."""
@@ -174,7 +212,9 @@ def load_mesh(
         dtype: floating dtype of the returned arrays (float32 by default).
 
     Returns:
-        A `Mesh`. Polygons are triangulated (by trimesh). A scene (GLB, multi-object OBJ, ...)
+        A `Mesh`. Polygons are triangulated by trimesh as a fan from their first corner
+        (right for convex polygons only); OBJ line and point elements (fewer than 3 indices)
+        are dropped. A scene (GLB, multi-object OBJ, ...)
         is flattened into one mesh with each geometry's scene-graph transform applied; units
         are untouched. ``colors``: the file's vertex colours as RGB in [0, 1] (the stored
         values / 255, no colour-space conversion; face colours are averaged onto vertices);
@@ -184,9 +224,13 @@ def load_mesh(
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        ValueError: trimesh cannot read it, or it contains no triangles.
+        ValueError: trimesh cannot read it, it contains no triangles, a vertex (or normal,
+            colour, uv) is NaN/inf, or (OBJ) a face index is 0 or out of range; the message
+            names the file (and the line for OBJ indices).
     """
     path = _existing_file(path, "load_mesh")
+    if path.suffix.lower() == ".obj":
+        _check_obj_indices(path)
     try:
         loaded = trimesh.load(path, process=process)
     except Exception as err:  # trimesh raises many types for unreadable files
@@ -208,7 +252,10 @@ def load_mesh(
     if not arrays:
         raise ValueError(f"load_mesh: '{path}' contains no triangles")
     cast_textures: dict = {}
-    meshes = [_to_mesh(a, dtype, cast_textures) for a in arrays]
+    try:
+        meshes = [_to_mesh(a, dtype, cast_textures) for a in arrays]
+    except ValueError as err:  # e.g. NaN/inf vertices: say which file
+        raise ValueError(f"load_mesh: '{path}': {err}") from err
     return meshes[0] if len(meshes) == 1 else merge_meshes(meshes)
 
 

@@ -80,8 +80,8 @@ def _index_field(x):
     with a message that shows what was passed."""
     if not isinstance(x, jax.Array):
         x = np.asarray(x)
-        if x.size == 0 and x.dtype.kind == "f":
-            x = x.astype(np.int32)  # `[]` or np.zeros((0, 3)) means "no faces"
+        if x.size == 0 and x.dtype.kind in "fiu":
+            x = x.astype(np.int32).reshape(0, 3)  # `[]` or np.zeros((0, 3)) means "no faces"
         if x.dtype.kind in "iu" and x.size and (x.max() > np.iinfo(np.int32).max or x.min() < 0):
             raise ValueError(
                 f"Mesh(faces=...) indices must lie in [0, V); got values in "
@@ -90,6 +90,23 @@ def _index_field(x):
     if jnp.issubdtype(x.dtype, jnp.integer):
         return jnp.asarray(x, dtype=jnp.int32)
     return x
+
+
+def _check_finite(x, name: str) -> None:
+    """Reject NaN/inf in a concrete float field (traced fields are not checked)."""
+    if x is None or _is_traced(x):
+        return
+    a = np.asarray(x)
+    finite = np.isfinite(a)
+    if not finite.all():
+        bad = np.argwhere(~finite.reshape(a.shape[0], -1).all(axis=1))[:, 0]
+        row = a[bad[0]]
+        what = ("texture row", "texture rows") if name == "texture" else ("vertex", "vertices")
+        raise ValueError(
+            f"Mesh({name}=...) must be finite; got NaN/inf at {len(bad)} "
+            f"{what[len(bad) > 1]}, the first at {what[0]} {bad[0]}"
+            + (f": {row.tolist()}" if row.ndim == 1 else "")
+        )
 
 
 # --------------------------------------------------------------------------- the Mesh
@@ -112,7 +129,9 @@ class Mesh(eqx.Module):
     only when x64 is enabled; Python lists and integer vertices → float32; faces → int32) and
     validates shapes and dtypes; colours and textures must be floats (integer 0–255 input is
     rejected rather than guessed).
-    Out-of-range face indices are rejected whenever the faces are concrete (not traced).
+    Out-of-range face indices and NaN/inf values (vertices, normals, colours, uvs, texture)
+    are rejected whenever the arrays are concrete (not traced). A mesh may have no faces
+    (``faces=[]``), but `diffrast.Scene` refuses to render one.
     """
 
     vertices: Float[Array, "V 3"] = eqx.field(converter=_converter("vertices"))
@@ -158,6 +177,8 @@ class Mesh(eqx.Module):
                 )
             if self.uvs is None:
                 raise ValueError("Mesh(texture=...) needs uvs=... to map the texture")
+        for name in ("vertices", "normals", "colors", "uvs", "texture"):
+            _check_finite(getattr(self, name), name)
         if f.shape[0] and not _is_traced(f):
             concrete = np.asarray(f)
             lo, hi = int(concrete.min()), int(concrete.max())

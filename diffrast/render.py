@@ -55,6 +55,8 @@ class Scene(eqx.Module):
         if not isinstance(material, Material):
             raise TypeError(f"Scene(material=...) must be a diffrast.Material; got "
                             f"{type(material).__name__}")
+        if mesh.num_faces == 0:
+            raise ValueError("Scene(mesh=...) has no faces; a scene needs at least one triangle")
         self.mesh = mesh
         self.camera = camera
         self.lights = check_lights(lights)

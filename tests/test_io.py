@@ -227,6 +227,48 @@ def test_load_mesh_errors_name_the_path(tmp_path):
         save_mesh(icosphere(0), tmp_path / "no" / "such" / "dir.ply")
 
 
+BAD_OBJ = {
+    "index 0": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n",
+                r"zero\.obj' line 4: face index 0 is invalid \(OBJ indices start at 1"),
+    "index past the end": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 9\n",
+                           r"line 5: face index 9 is out of range \(the file has 3 vertices\)"),
+    "negative past the start": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/1 2/2 -7/3\n",
+                                r"line 4: face index -7 is out of range \(only 3 vertices "
+                                r"precede it\)"),
+    "nan vertex": ("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
+                   r"zero\.obj': Mesh\(vertices=\.\.\.\) must be finite; got NaN/inf at 1 "
+                   r"vertex, the first at vertex 1: \[nan, 0\.0, 0\.0\]"),
+    "inf vertex": ("v 0 0 0\nv 1 0 0\nv 0 inf 0\nf 1 2 3\n", r"must be finite.*vertex 2"),
+    "empty file": ("", r"zero\.obj' contains no triangles"),
+    "only lines": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\nl 2 3\n", r"contains no triangles"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", BAD_OBJ)
+def test_bad_obj_files_are_rejected_with_file_and_line(tmp_path, case):
+    text, pattern = BAD_OBJ[case]
+    path = tmp_path / "zero.obj"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=pattern):
+        load_mesh(path)
+
+
+def test_obj_negative_indices_and_pentagons_are_fine(tmp_path):
+    """Relative (negative) OBJ indices are valid; a pentagon becomes a 3-triangle fan."""
+    path = tmp_path / "penta.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0.5 1.5 0\nv 0 1 0\nf -5 -4 -3 -2 -1\n")
+    mesh = load_mesh(path)
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2], [0, 2, 3], [0, 3, 4]])
+
+
+def test_nan_vertex_in_a_ply_is_rejected(tmp_path):
+    path = tmp_path / "bad.ply"
+    tm = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, np.nan, 0]], [[0, 1, 2]], process=False)
+    path.write_bytes(tm.export(file_type="ply"))
+    with pytest.raises(ValueError, match=r"bad\.ply': Mesh\(vertices=\.\.\.\) must be finite"):
+        load_mesh(path)
+
+
 # --------------------------------------------------------------------------- atomic writes
 
 

@@ -207,7 +207,42 @@ BAD_MESHES = {
                        ValueError, r"texture.*needs uvs"),
     "texture rgba": (dict(vertices=TRI_V, faces=[[0, 1, 2]], uvs=np.zeros((3, 2)),
                           texture=np.zeros((4, 4, 4))), ValueError, r"\(Ht, Wt, 3\)"),
+    "vertices nan": (dict(vertices=[[0.0, 0.0, 0.0], [1.0, float("nan"), 0.0], [0.0, 1.0, 0.0]],
+                          faces=[[0, 1, 2]]), ValueError,
+                     r"Mesh\(vertices=\.\.\.\) must be finite; got NaN/inf at 1 vertex, the "
+                     r"first at vertex 1: \[1\.0, nan, 0\.0\]"),
+    "vertices inf": (dict(vertices=[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, float("inf"), 0.0]],
+                          faces=[[0, 1, 2]]), ValueError,
+                     r"Mesh\(vertices=\.\.\.\) must be finite.*vertex 2: \[0\.0, inf, 0\.0\]"),
+    "normals nan": (dict(vertices=TRI_V, faces=[[0, 1, 2]], normals=np.full((3, 3), np.nan)),
+                    ValueError, r"Mesh\(normals=\.\.\.\) must be finite; got NaN/inf at 3 "
+                                r"vertices"),
+    "colors inf": (dict(vertices=TRI_V, faces=[[0, 1, 2]],
+                        colors=np.array([[0.0, 0, 0], [np.inf, 0, 0], [0, 0, 0]])), ValueError,
+                   r"Mesh\(colors=\.\.\.\) must be finite"),
+    "texture nan": (dict(vertices=TRI_V, faces=[[0, 1, 2]], uvs=np.zeros((3, 2)),
+                         texture=np.where(np.arange(48).reshape(4, 4, 3) == 40, np.nan, 0.0)),
+                    ValueError, r"Mesh\(texture=\.\.\.\) must be finite.*texture row 3"),
 }  # fmt: skip
+
+
+def test_mesh_with_no_faces_is_a_mesh_but_not_a_scene():
+    """`faces=[]` means no faces (it used to fail as shape (0,)); a Scene refuses it with a
+    clear message instead of an internal gather error at render time."""
+    import diffrast as dr
+
+    empty = Mesh(TRI_V, [])
+    assert empty.faces.shape == (0, 3)
+    cam = dr.Camera.look_at(jnp.array([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]),
+                            fov_y=40.0, width=8, height=8)
+    with pytest.raises(ValueError, match=r"Scene\(mesh=\.\.\.\) has no faces; a scene needs "
+                                         r"at least one triangle"):
+        dr.Scene(empty, cam, (dr.AmbientLight(),), dr.Material())
+
+
+def test_traced_vertices_are_not_checked_for_finiteness():
+    f = jax.jit(lambda v: Mesh(v, [[0, 1, 2]]).vertices.sum())
+    assert np.isnan(f(jnp.array([[np.nan, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])))
 
 
 @pytest.mark.parametrize("case", BAD_MESHES)
