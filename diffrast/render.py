@@ -17,6 +17,7 @@ says so — call `plan_capacity(scene, settings)` outside the transformation and
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -28,7 +29,7 @@ from . import transforms as tf
 from ._numerics import as_float
 from .blend import hard_blend, soft_blend
 from .camera import Camera
-from .mesh import Mesh
+from .mesh import Mesh, vertex_normals
 from .raster import expand_fragments, pixel_bounds, setup_triangles
 from .shading import Material, check_lights, check_values
 from .surface import SHADING_MODES, fragment_depth, prepare_surface
@@ -163,11 +164,29 @@ def _radius_px(settings: RenderSettings, width: int, height: int):
     return r_ndc * (min(width, height) / 2)
 
 
-def _triangles(scene: Scene, cull: bool):
+def _world_mesh(scene: Scene) -> Mesh:
+    """`scene.mesh` with its faces counter-clockwise seen from outside *in the world*.
+
+    A mirroring model (`det(model[:3, :3]) < 0`) reverses every face's winding, as
+    `transform_mesh` does, so rendering with `model` equals rendering
+    `transform_mesh(mesh, model)` (back-face culling and face normals included). Vertex
+    normals are taken from the object-space mesh before the flip (then mapped by the normal
+    matrix), so they stay outward too.
+    """
+    mesh = scene.mesh
+    mirror = jnp.linalg.det(scene.model[:3, :3]) < 0
+    normals = mesh.normals if mesh.normals is not None else vertex_normals(mesh.vertices,
+                                                                           mesh.faces)
+    faces = jnp.where(mirror, mesh.faces[:, ::-1], mesh.faces)
+    return dataclasses.replace(mesh, faces=faces, normals=normals)
+
+
+def _triangles(scene: Scene, cull: bool, mesh: Mesh | None = None):
     cam = scene.camera
-    world = tf.transform_points(scene.model, scene.mesh.vertices)
+    mesh = _world_mesh(scene) if mesh is None else mesh
+    world = tf.transform_points(scene.model, mesh.vertices)
     clip = tf.transform_points_homogeneous(cam.projection @ cam.view, world)
-    return setup_triangles(clip, scene.mesh.faces, cam.width, cam.height, cull)
+    return setup_triangles(clip, mesh.faces, cam.width, cam.height, cull)
 
 
 @eqx.filter_jit
@@ -235,10 +254,11 @@ def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -
     cam = scene.camera
     width, height = cam.width, cam.height
     cull = settings.cull_backfaces
-    tris = _triangles(scene, cull)
+    mesh = _world_mesh(scene)
+    tris = _triangles(scene, cull, mesh)
     radius = _radius_px(settings, width, height)
     slots = expand_fragments(pixel_bounds(tris, width, height, radius), width, height, capacity)
-    surface = prepare_surface(scene.mesh, scene.model, cam, scene.material, scene.lights,
+    surface = prepare_surface(mesh, scene.model, cam, scene.material, scene.lights,
                               settings.shading, two_sided=not cull, tris=tris,
                               stacked=settings.mode == "soft")
     background = settings.background.astype(tris.area2.dtype)

@@ -229,3 +229,28 @@ def test_settings_reject_bad_values(kwargs, message):
 
 def test_settings_traced_sigma_is_not_checked():
     assert jax.jit(lambda s: dr.RenderSettings(sigma=s).sigma)(jnp.array(-1.0)) == -1.0
+
+
+@pytest.mark.parametrize("shading", ["flat", "phong"])
+def test_mirroring_model_renders_like_transform_mesh(shading):
+    """det(model[:3, :3]) < 0: render flips the front-face test like `transform_mesh` flips the
+    winding, so `render(model=M)` equals `render(transform_mesh(mesh, M))` (hard, culling on).
+    It used to cull the outside and show the inside of the mirrored object."""
+    mesh = dr.default_object()
+    mesh = dr.Mesh(vertices=mesh.vertices.astype(jnp.float64), faces=mesh.faces,
+                   colors=None if mesh.colors is None else mesh.colors.astype(jnp.float64))
+    mirror = (tf.translate(jnp.array([0.1, 0.0, -0.2])) @ tf.rotation_from_rotvec(
+        jnp.array([0.2, 0.6, -0.1])) @ tf.scale(jnp.array([-1.0, 1.0, 1.0])))
+    cam = dr.Camera.look_at(jnp.array([2.0, 1.5, 2.5]), jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]),
+                            fov_y=40.0, width=W, height=H)
+    lights = (dr.AmbientLight(intensity=0.2), dr.PointLight(position=(3.0, 4.0, 3.0)))
+    settings = dr.RenderSettings(mode="hard", shading=shading, cull_backfaces=True,
+                                 capacity=4096)
+    direct = dr.render(dr.Scene(mesh, cam, lights, dr.Material(), mirror), settings)
+    moved = dr.render(dr.Scene(dr.transform_mesh(mesh, mirror), cam, lights, dr.Material()),
+                      settings)
+    assert float(jnp.linalg.det(mirror[:3, :3])) < 0
+    assert float(moved.alpha.sum()) > 0.2 * W * H
+    np.testing.assert_array_equal(direct.face, moved.face)
+    np.testing.assert_allclose(direct.rgb, moved.rgb, atol=1e-9)
+    np.testing.assert_allclose(direct.normal, moved.normal, atol=1e-9)
