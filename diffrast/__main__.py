@@ -1,6 +1,12 @@
 """``python -m diffrast``: the same command line as the ``diffrast`` console script."""
 
-from diffrast.cli import main
+import sys
+
+try:
+    from diffrast.cli import main
+except KeyboardInterrupt:  # Ctrl-C while JAX is still being imported
+    print("diffrast: error: interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -9,13 +9,22 @@
   object from a rendered target and write the fit outputs to ``./diffrast-demo``.
 * ``diffrast --version``.
 
-Return codes: 0 success, 1 an output file could not be written, 2 a usage error or an invalid
-scene file (one line on stderr that names the key at fault).
+Return codes: 0 success, 1 a runtime failure (an output file could not be written, the
+renderer failed), 2 a usage error or an invalid scene file, mesh or image (one line on stderr
+that names the key or file at fault), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
+Every error is one line ``diffrast: error: ...`` without a traceback; ``--debug`` (before or
+after the command) lets exceptions through with their tracebacks. Output paths are checked
+before any work is done, and outputs are written atomically (an interrupted write leaves
+neither a partial file nor a hidden temporary file).
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import math
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -48,6 +57,88 @@ def _error(message: str) -> None:
     print(f"{PROG}: error: {message}", file=sys.stderr)
 
 
+class UsageError(Exception):
+    """A problem with the command line or its inputs: one line on stderr, exit code 2."""
+
+
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that `finally` blocks (temporary files) run."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``diffrast: error: ...`` and exit code 2 (no usage
+    block; the message points at ``--help``)."""
+
+    def error(self, message: str):
+        _error(f"{message} (see {self.prog} --help)")
+        raise SystemExit(2)
+
+
+def _number(kind, text: str, lo, hi, lo_open: bool):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+    if not math.isfinite(value) or (value <= lo if lo_open else value < lo) or (
+            hi is not None and value > hi):
+        wanted = f"{'>' if lo_open else '>='} {lo}" + (f" and <= {hi}" if hi is not None else "")
+        what = "an integer" if kind is int else "a finite number"
+        raise argparse.ArgumentTypeError(f"must be {what} {wanted}, got {text}")
+    return value
+
+
+def int_at_least(lo: int, hi: int | None = None):
+    """argparse ``type=``: an integer in ``[lo, hi]``."""
+    def parse(text: str) -> int:
+        return _number(int, text, lo, hi, lo_open=False)
+    parse.__name__ = "integer"
+    return parse
+
+
+def positive_float(text: str) -> float:
+    """argparse ``type=``: a finite number > 0."""
+    return _number(float, text, 0, None, lo_open=True)
+
+
+def _nearest_existing(path: Path) -> Path:
+    path = path.absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _check_writable_folder(folder: Path, option: str, shown: Path) -> None:
+    existing = _nearest_existing(folder)
+    if not existing.is_dir():
+        raise UsageError(f"{option} {shown}: '{existing}' is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {shown}: folder '{existing}' is not writable")
+
+
+def check_output_image(path: Path, option: str = "-o") -> None:
+    """Refuse an image output path that cannot work, before any rendering: an unknown suffix,
+    an existing folder, or a parent that is not a writable folder (missing folders are made)."""
+    from PIL import Image
+
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a folder; give a file name such as "
+                         f"{path / 'image.png'}")
+    suffix = path.suffix.lower()
+    fmt = Image.registered_extensions().get(suffix)
+    if fmt is None or fmt not in Image.SAVE:
+        raise UsageError(f"{option} {path}: unknown image format "
+                         f"{path.suffix or '(no suffix)'!r}; use .png (or .jpg, .bmp, .tif)")
+    _check_writable_folder(path.parent, option, path)
+
+
+def check_output_folder(path: Path, option: str = "-o") -> None:
+    """Refuse an output folder that is an existing file or lies in a folder we cannot write."""
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path}: exists and is not a folder")
+    _check_writable_folder(path, option, path)
+
+
 def _render_spec(spec: sf.SceneSpec):
     """Build and render ``spec``; returns ``(rgb as numpy [H W 3], seconds)``.
 
@@ -76,16 +167,17 @@ def _save(path: Path, rgb) -> None:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
+    out = Path(args.output) if args.output else Path(Path(args.scene).stem + ".png")
     try:
+        check_output_image(out)
         spec = sf.load_scene_file(args.scene)
         width, height = args.size if args.size else (None, None)
         spec = sf.with_overrides(
             spec, width=width, height=height, mode=args.mode, shading=args.shading
         )
-    except sf.SceneFileError as e:
+    except (sf.SceneFileError, UsageError) as e:
         _error(str(e))
         return 2
-    out = Path(args.output) if args.output else Path(Path(args.scene).stem + ".png")
     try:
         rgb, seconds = _render_spec(spec)
     except sf.SceneFileError as e:  # e.g. a mesh file that exists but cannot be read
@@ -118,14 +210,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+def _add_debug(p: argparse.ArgumentParser, default) -> None:
+    p.add_argument("--debug", action="store_true", default=default,
+                   help="show Python tracebacks instead of one-line errors")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROG, description="diffrast: a differentiable mesh renderer in JAX."
     )
     parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
+    _add_debug(parser, False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     render = sub.add_parser("render", help="render a scene file to a PNG")
+    _add_debug(render, argparse.SUPPRESS)
     render.add_argument("scene", metavar="SCENE.toml", help="scene file")
     render.add_argument(
         "-o", "--output", metavar="OUT.png", help="output image (default: SCENE's name .png)"
@@ -140,28 +239,77 @@ def build_parser() -> argparse.ArgumentParser:
     from fitting.command import add_demo_arguments, add_fit_arguments
 
     fit = sub.add_parser("fit", help="fit free scene values to target images")
+    _add_debug(fit, argparse.SUPPRESS)
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)
 
     demo = sub.add_parser(
         "demo", help="recover a known pose, light and material of the built-in object"
     )
+    _add_debug(demo, argparse.SUPPRESS)
     add_demo_arguments(demo)
     demo.set_defaults(func=cmd_demo)
     return parser
 
 
+def _one_line(e: BaseException) -> str:
+    """The message of an unexpected exception as one line. A run-time check inside compiled
+    code (`eqx.error_if`, e.g. the fragment-capacity overflow) arrives wrapped in a JAX
+    runtime error whose text is a traceback; its own message is the line that names it."""
+    text = str(e)
+    for line in text.splitlines():
+        if "EquinoxRuntimeError: " in line:
+            return line.split("EquinoxRuntimeError: ", 1)[1].strip()
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    return f"{type(e).__name__}: {first}" if first else type(e).__name__
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    """Run the command line; returns the exit code (see the module docstring)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    previous = None
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # --help, --version, usage errors: keep main() returning an int
-        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
-    if args.command is None:
-        parser.print_usage(sys.stderr)
-        _error("a command is required (render, fit, demo)")
-        return 2
-    return args.func(args)
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: leave signals alone
+        pass
+    callback_log = logging.getLogger("jax._src.callback")
+    log_level = callback_log.level
+    if not debug:  # JAX logs the traceback of a failed run-time check before re-raising it
+        callback_log.setLevel(logging.CRITICAL)
+    try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:  # --help, --version, usage errors: keep main() returning an int
+            return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+        if args.command is None:
+            _error("a command is required (render, fit, demo); see diffrast --help")
+            return 2
+        return args.func(args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        _error("interrupted")
+        return 130
+    except _Terminated:
+        if debug:
+            raise
+        _error("terminated")
+        return 143
+    except Exception as e:
+        if debug:
+            raise
+        _error(f"{_one_line(e)} (run with --debug for the traceback)")
+        return 1
+    finally:
+        callback_log.setLevel(log_level)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

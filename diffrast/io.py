@@ -49,26 +49,35 @@ def _atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
     path = pathlib.Path(path)
     if not path.parent.is_dir():
         raise FileNotFoundError(f"cannot write '{path}': folder '{path.parent}' does not exist")
-    fd, tmp = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
-    )
-    os.close(fd)
-    tmp = pathlib.Path(tmp)
-    try:
+    tmp = None
+    try:  # the temporary file is removed on any exception, KeyboardInterrupt included
+        fd, name = tempfile.mkstemp(
+            dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
+        )
+        tmp = pathlib.Path(name)
+        os.close(fd)
         yield tmp
         mode = stat.S_IMODE(path.stat().st_mode) if path.exists() else 0o644
         os.chmod(tmp, mode)  # mkstemp creates 0600 files
         os.replace(tmp, path)
     finally:
-        tmp.unlink(missing_ok=True)
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
 
 
 def _atomic_write(path: PathLike, data: bytes | str) -> None:
-    """Write ``data`` (str as UTF-8) to ``path`` atomically."""
+    """Write ``data`` (str as UTF-8, newlines as written) to ``path`` atomically and durably
+    (flushed to disk before the rename). The one atomic writer of the project: images, meshes,
+    scene files and the fit's JSON all go through it."""
     if isinstance(data, str):
         data = data.encode("utf-8")
     with _atomic_path(path) as tmp:
         tmp.write_bytes(data)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def _existing_file(path: PathLike, what: str) -> pathlib.Path:
@@ -458,11 +467,19 @@ def load_image(path: PathLike) -> np.ndarray:
     """
     path = _existing_file(path, "load_image")
     if _png_bit_depth(path) == 16:
-        pixels, scale = _read_png16(path), 65535.0
+        try:
+            pixels, scale = _read_png16(path), 65535.0
+        except (zlib.error, struct.error, ValueError, IndexError) as err:
+            if str(err).startswith("load_image:"):
+                raise
+            raise ValueError(f"load_image: '{path}' is a corrupt or truncated 16-bit PNG "
+                             f"({err})") from err
     else:
         try:
             pixels, scale = _pillow_image(path)
-        except OSError as err:  # PIL.UnidentifiedImageError is an OSError
+        # PIL.UnidentifiedImageError is an OSError; a damaged PNG can also raise SyntaxError
+        # ("broken PNG file"), zlib.error, struct.error or EOFError
+        except (OSError, SyntaxError, ValueError, zlib.error, struct.error, EOFError) as err:
             raise ValueError(f"load_image: cannot read '{path}' as an image: {err}") from err
     if pixels.shape[-1] in (1, 2):  # grey (+ alpha) → RGB (+ alpha)
         grey = pixels[..., :1]

@@ -79,7 +79,6 @@ import difflib
 import json
 import math
 import os
-import tempfile
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -893,18 +892,7 @@ def dump_scene_file(
         spec = parse_scene(spec_or_dict, folder)
     text = scene_to_toml(spec, relative_to=folder)
     folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a scene file is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    from .io import _atomic_write  # the project's one atomic writer (imports JAX: lazily)
+
+    _atomic_write(path if str(path.parent) else folder / path.name, text)
     return spec

@@ -26,18 +26,16 @@ import tomllib
 from pathlib import Path
 
 from diffrast import scene_file as sf
+from diffrast.cli import (
+    PROG,
+    UsageError,
+    _error,
+    check_output_folder,
+    int_at_least,
+    positive_float,
+)
 
 __all__ = ["add_fit_arguments", "add_demo_arguments", "run_fit", "run_demo"]
-
-PROG = "diffrast"
-
-
-class UsageError(Exception):
-    """A problem with the command's inputs (exit code 2)."""
-
-
-def _error(message: str) -> None:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
 
 
 def add_fit_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,19 +51,21 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
                    help="free parameters: groups pose, camera, light, material, colors or "
                         "names such as light[1].position, material.ks, camera.eye")
     p.add_argument("--solver", choices=SOLVERS, default="lm", help="default: lm")
-    p.add_argument("--steps", type=int, default=50, metavar="N", help="max steps (50)")
+    p.add_argument("--steps", type=int_at_least(1), default=50, metavar="N", help="max steps (50)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
-    p.add_argument("--starts", type=int, default=1, metavar="K",
+    p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
                    help="multi-start: K initial guesses, run together (1)")
     p.add_argument("--mode", choices=("auto", "hard", "soft"), default="auto",
                    help="render mode while fitting (auto: soft when pose/camera is free)")
-    p.add_argument("--sigma", type=float, metavar="S", help="soft σ (default: the scene's)")
-    p.add_argument("--gamma", type=float, metavar="G", help="soft γ (default: the scene's)")
-    p.add_argument("--pyramid", type=int, default=1, metavar="L",
+    p.add_argument("--sigma", type=positive_float, metavar="S",
+                   help="soft σ (default: the scene's)")
+    p.add_argument("--gamma", type=positive_float, metavar="G",
+                   help="soft γ (default: the scene's)")
+    p.add_argument("--pyramid", type=int_at_least(1), default=1, metavar="L",
                    help="Gaussian pyramid levels of the colour residuals (1)")
     p.add_argument("--robust", choices=("l2", "huber", "cauchy"), default="l2",
                    help="residual loss (l2)")
-    p.add_argument("--learning-rate", type=float, default=0.02, metavar="LR",
+    p.add_argument("--learning-rate", type=positive_float, default=0.02, metavar="LR",
                    help="adam's learning rate (0.02)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
 
@@ -74,8 +74,9 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `diffrast demo`."""
     p.add_argument("-o", "--output", metavar="DIR", default="diffrast-demo",
                    help="output folder (default: ./diffrast-demo)")
-    p.add_argument("--steps", type=int, default=30, metavar="N", help="max LM steps (30)")
-    p.add_argument("--size", type=int, default=64, metavar="PX",
+    p.add_argument("--steps", type=int_at_least(1), default=30, metavar="N",
+                   help="max LM steps (30)")
+    p.add_argument("--size", type=int_at_least(8, 1024), default=64, metavar="PX",
                    help="image width and height in pixels (64)")
 
 
@@ -104,17 +105,11 @@ def _load_target(path: str):
 
 
 def _inputs(args):
-    """Validated `(spec, cameras, targets)`; raises UsageError / SceneFileError."""
-    if args.steps < 1:
-        raise UsageError(f"--steps must be >= 1, got {args.steps}")
-    if args.starts < 1:
-        raise UsageError(f"--starts must be >= 1, got {args.starts}")
-    if args.pyramid < 1:
-        raise UsageError(f"--pyramid must be >= 1, got {args.pyramid}")
-    for name in ("sigma", "gamma"):
-        v = getattr(args, name)
-        if v is not None and not v > 0:
-            raise UsageError(f"--{name} must be > 0, got {v}")
+    """Validated `(spec, cameras, targets)`; raises UsageError / SceneFileError.
+
+    Numeric options are range-checked by argparse (`type=`); the output folder is checked
+    here, before anything is loaded or fitted."""
+    check_output_folder(Path(args.output))
     spec = sf.load_scene_file(args.scene)
     if args.camera and len(args.camera) != len(args.target):
         raise UsageError(f"give one --camera per --target ({len(args.target)} targets, "
@@ -202,12 +197,14 @@ def run_fit(args: argparse.Namespace) -> int:
 def run_demo(args: argparse.Namespace) -> int:
     """`diffrast demo`: fit pose, light and material of the built-in object back."""
     start = time.perf_counter()
-    if args.steps < 1 or not 8 <= args.size <= 1024:
-        _error(f"--steps must be >= 1 and --size in [8, 1024], got {args.steps}, {args.size}")
+    folder = Path(args.output)
+    try:
+        check_output_folder(folder)
+    except UsageError as e:
+        _error(str(e))
         return 2
     from .demo import run_demo as demo
 
-    folder = Path(args.output)
     print(f"diffrast demo: recovering pose, light and material of the built-in object "
           f"({args.size}x{args.size}, soft mode, Levenberg-Marquardt)")
     try:

@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections import OrderedDict
 from pathlib import Path
 
@@ -30,6 +28,7 @@ import numpy as np
 
 import diffrast as dr
 from diffrast import scene_file as sf
+from diffrast.io import _atomic_write
 
 from . import images
 from .fitter import FitResult
@@ -80,16 +79,7 @@ def parameter_table(result: FitResult) -> "OrderedDict[str, dict]":
 
 def write_json(path: Path, data) -> None:
     """Write JSON atomically (strict: no NaN/inf)."""
-    text = json.dumps(data, indent=2, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    _atomic_write(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
 def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,

@@ -175,3 +175,203 @@ def test_python_m_diffrast_version():
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith("diffrast ")
+
+
+# ---------------------------------------------------------------------------------------------
+# Robustness: one-line errors, outputs checked first, interrupts, --debug
+# ---------------------------------------------------------------------------------------------
+
+
+def one_line(err: str) -> str:
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("diffrast: error: ") and "Traceback" not in err
+    return lines[0]
+
+
+@pytest.fixture
+def no_render(monkeypatch):
+    """Fail the test if the command gets as far as rendering."""
+    def refuse(spec):
+        raise AssertionError("rendered although the output path is unusable")
+    monkeypatch.setattr(cli, "_render_spec", refuse)
+
+
+@pytest.mark.parametrize("output, message", [
+    ("out.xyz", "-o {tmp}/out.xyz: unknown image format '.xyz'; use .png (or .jpg, .bmp, "
+                ".tif)"),
+    ("out", "-o {tmp}/out: unknown image format '(no suffix)'; use .png (or .jpg, .bmp, .tif)"),
+    ("folder", "-o {tmp}/folder: is a folder; give a file name such as {tmp}/folder/image.png"),
+    ("afile/out.png", "-o {tmp}/afile/out.png: '{tmp}/afile' is not a folder"),
+])
+def test_bad_output_paths_are_refused_before_rendering(tmp_path, capsys, no_render, output,
+                                                       message):
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "afile").write_text("x")
+    rc = cli.main(["render", str(EXAMPLES / "default.toml"), "-o", str(tmp_path / output)])
+    assert rc == 2
+    assert one_line(capsys.readouterr().err) == "diffrast: error: " + message.format(tmp=tmp_path)
+
+
+def test_non_writable_output_folder_is_refused(tmp_path, capsys, no_render, monkeypatch):
+    real_access = os.access
+    monkeypatch.setattr(cli.os, "access", lambda p, mode: False if pathlib.Path(p) == tmp_path
+                        else real_access(p, mode))
+    rc = cli.main(["render", str(EXAMPLES / "default.toml"), "-o", str(tmp_path / "new/a.png")])
+    assert rc == 2
+    assert one_line(capsys.readouterr().err).endswith(f"folder '{tmp_path}' is not writable")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--learning-rate", "-1"], "argument --learning-rate: must be a finite number > 0, got -1"),
+    (["--learning-rate", "0"], "argument --learning-rate: must be a finite number > 0, got 0"),
+    (["--sigma", "inf"], "argument --sigma: must be a finite number > 0, got inf"),
+    (["--gamma", "nan"], "argument --gamma: must be a finite number > 0, got nan"),
+    (["--steps", "0"], "argument --steps: must be an integer >= 1, got 0"),
+    (["--starts", "-2"], "argument --starts: must be an integer >= 1, got -2"),
+    (["--pyramid", "0"], "argument --pyramid: must be an integer >= 1, got 0"),
+    (["--steps", "ten"], "argument --steps: expected an integer, got 'ten'"),
+])
+def test_non_positive_numeric_fit_flags_exit_2(tmp_path, capsys, args, message):
+    rc = cli.main(["fit", str(EXAMPLES / "default.toml"), "--target", "t.png", "--free",
+                   "material", *args, "-o", str(tmp_path / "o")])
+    assert rc == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"diffrast: error: {message} (see diffrast fit --help)")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--size", "4"], "argument --size: must be an integer >= 8 and <= 1024, got 4"),
+    (["--steps", "0"], "argument --steps: must be an integer >= 1, got 0"),
+])
+def test_bad_demo_flags_exit_2(capsys, args, message):
+    assert cli.main(["demo", *args]) == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"diffrast: error: {message} (see diffrast demo --help)")
+
+
+def _png_targets(folder: pathlib.Path):
+    """A truncated 16-bit PNG, a truncated 8-bit PNG and a PNG signature followed by junk."""
+    import numpy as np
+    from PIL import Image
+
+    Image.fromarray(np.arange(64, dtype=np.uint16).reshape(8, 8) * 1000).save(folder / "g.png")
+    data16 = (folder / "g.png").read_bytes()
+    noise = np.random.default_rng(0).integers(0, 256, (8, 8, 3), dtype=np.uint8)
+    Image.fromarray(noise).save(folder / "c.png")
+    data8 = (folder / "c.png").read_bytes()
+    files = {"trunc16.png": data16[: len(data16) // 2], "trunc8.png": data8[: len(data8) - 40],
+             "junk.png": data8[:40] + bytes(range(256))}
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+    return files
+
+
+@pytest.mark.parametrize("name, message", [
+    ("trunc16.png", "is a corrupt or truncated 16-bit PNG"),
+    ("trunc8.png", "image file is truncated"),
+    ("junk.png", "cannot identify image file"),
+])
+def test_corrupt_target_image_is_one_line(tmp_path, capsys, name, message):
+    _png_targets(tmp_path)
+    scene = tmp_path / "s.toml"
+    scene.write_text('[mesh]\nbuiltin = "cube"\n[camera]\nwidth = 8\nheight = 8\n')
+    rc = cli.main(["fit", str(scene), "--target", str(tmp_path / name), "--free", "material",
+                   "-o", str(tmp_path / "o")])
+    assert rc == 2
+    line = one_line(capsys.readouterr().err)
+    assert f"{tmp_path / name}: cannot read target image" in line and message in line
+    assert not (tmp_path / "o").exists()
+
+
+def _overflowing_render(spec):
+    """A real capacity overflow under jit: the eqx.error_if run-time check fires."""
+    import jax
+
+    scene, settings = sf.build_scene(spec)
+    small = diffrast.RenderSettings(capacity=16, chunk=16)
+    return jax.jit(lambda s: diffrast.render(s, small).rgb)(scene).block_until_ready(), 0.0
+
+
+def test_capacity_overflow_under_jit_is_one_line(tmp_path, capsys, monkeypatch):
+    need_renderer()
+    scene = tmp_path / "s.toml"
+    scene.write_text('[mesh]\nbuiltin = "cube"\n[camera]\nwidth = 8\nheight = 8\n')
+    monkeypatch.setattr(cli, "_render_spec", _overflowing_render)
+    rc = cli.main(["render", str(scene), "-o", str(tmp_path / "o.png")])
+    assert rc == 1
+    line = one_line(capsys.readouterr().err)
+    assert line == ("diffrast: error: diffrast.render: the scene needs more fragment slots than "
+                    "RenderSettings.capacity; call diffrast.plan_capacity(scene, settings) "
+                    "outside jit/vmap and pass capacity= (run with --debug for the traceback)")
+    assert list(tmp_path.iterdir()) == [scene]
+
+
+def test_keyboard_interrupt_is_one_line_exit_130(tmp_path, capsys, monkeypatch):
+    def interrupted(spec):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli, "_render_spec", interrupted)
+    rc = cli.main(["render", str(EXAMPLES / "default.toml"), "-o", str(tmp_path / "o.png")])
+    assert rc == 130
+    assert one_line(capsys.readouterr().err) == "diffrast: error: interrupted"
+    with pytest.raises(KeyboardInterrupt):  # --debug lets it through
+        cli.main(["render", "--debug", str(EXAMPLES / "default.toml"), "-o",
+                  str(tmp_path / "o.png")])
+
+
+def test_interrupted_write_leaves_no_files(tmp_path, capsys, monkeypatch):
+    """Ctrl-C while the PNG is being written: no output and no hidden `.o.png.*.tmp.png`."""
+    import numpy as np
+
+    import diffrast.io as dio
+
+    monkeypatch.setattr(cli, "_render_spec", lambda spec: (np.zeros((8, 8, 3)), 0.0))
+
+    def fsync(fd):
+        assert any(p.name.endswith(".tmp.png") for p in tmp_path.iterdir())  # mid-write
+        raise KeyboardInterrupt
+    monkeypatch.setattr(dio.os, "fsync", fsync)
+    rc = cli.main(["render", str(EXAMPLES / "default.toml"), "-o", str(tmp_path / "o.png")])
+    assert rc == 130 and one_line(capsys.readouterr().err) == "diffrast: error: interrupted"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unexpected_error_is_one_line_and_debug_shows_the_traceback(tmp_path, capsys,
+                                                                    monkeypatch):
+    def broken(spec):
+        raise RuntimeError("something inside broke\nsecond line")
+    monkeypatch.setattr(cli, "_render_spec", broken)
+    args = ["render", str(EXAMPLES / "default.toml"), "-o", str(tmp_path / "o.png")]
+    assert cli.main(args) == 1
+    assert one_line(capsys.readouterr().err) == (
+        "diffrast: error: RuntimeError: something inside broke (run with --debug for the "
+        "traceback)")
+    with pytest.raises(RuntimeError, match="inside broke"):
+        cli.main(["--debug", *args])
+
+
+SIGNAL_SCRIPT = """
+import os, signal, sys
+import diffrast.io as dio
+from diffrast import cli
+import numpy as np
+cli._render_spec = lambda spec: (np.zeros((8, 8, 3)), 0.0)
+def fsync(fd):  # the signal arrives while the temporary PNG exists
+    os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+dio.os.fsync = fsync
+raise SystemExit(cli.main(["render", sys.argv[2], "-o", sys.argv[3]] + sys.argv[4:]))
+"""
+
+
+@pytest.mark.parametrize("sig, code, message", [("SIGINT", 130, "interrupted"),
+                                                ("SIGTERM", 143, "terminated")])
+def test_real_signal_during_write_is_one_line_and_leaves_no_files(tmp_path, sig, code, message):
+    out = tmp_path / "out"
+    out.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(pathlib.Path(diffrast.__file__).parents[1]))
+    result = subprocess.run(
+        [sys.executable, "-c", SIGNAL_SCRIPT, sig, str(EXAMPLES / "default.toml"),
+         str(out / "o.png")], capture_output=True, text=True, env=env, timeout=120)
+    assert result.returncode == code, result.stderr
+    assert one_line(result.stderr) == f"diffrast: error: {message}"
+    assert list(out.iterdir()) == []

@@ -381,6 +381,33 @@ def test_image_errors(tmp_path):
     assert _files(tmp_path) == ["fake.png"]
 
 
+@pytest.mark.parametrize("cut", [0.3, 0.6, 0.9])
+def test_truncated_16_bit_png_is_a_value_error(tmp_path, cut):
+    """A cut-off 16-bit PNG gave a bare zlib.error traceback; now a ValueError naming it."""
+    path = tmp_path / "deep.png"
+    rng = np.random.default_rng(1)
+    _write_png16(path, rng.integers(0, 65536, (16, 16, 3), dtype=np.uint16))
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * cut)])
+    with pytest.raises(ValueError, match=r"load_image: '.*deep\.png' is (a corrupt or truncated "
+                                         r"16-bit PNG|not a valid PNG)"):
+        load_image(path)
+
+
+def test_interrupted_write_leaves_no_temporary_file(tmp_path, monkeypatch):
+    """KeyboardInterrupt (not an Exception) mid-write: no output, no hidden temporary file."""
+    def interrupted(self, data):
+        with open(self, "wb") as f:
+            f.write(data[:10])
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pathlib.Path, "write_bytes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        save_image(tmp_path / "o.png", np.zeros((4, 4, 3)))
+    monkeypatch.undo()
+    assert _files(tmp_path) == []
+
+
 def test_save_gif(tmp_path):
     frames = np.stack([np.full((8, 10, 3), t / 4) for t in range(5)])
     path = tmp_path / "movie.gif"
