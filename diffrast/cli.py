@@ -183,6 +183,9 @@ def cmd_render(args: argparse.Namespace) -> int:
     except sf.SceneFileError as e:  # e.g. a mesh file that exists but cannot be read
         _error(f"{args.scene}: {e}")
         return 2
+    except ValueError as e:  # refused before rendering, e.g. an image too large for memory
+        _error(f"{args.scene}: {e}")
+        return 2
     try:
         _save(out, rgb)
     except OSError as e:

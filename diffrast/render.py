@@ -13,6 +13,10 @@ changes never recompile. Under an outer
 `16·P + 4·T` (soft) is used, and if the scene needs more, rendering fails with an error that
 says so — call `plan_capacity(scene, settings)` outside the transformation and pass
 `capacity=` explicitly. An image is never silently incomplete.
+
+Size limits: a scene that needs more than 2^31 − 1 slots (int32 indices), or whose estimated
+memory (`estimate_memory`: per-pixel buffers and slots) exceeds `MEMORY_LIMIT` (8 GiB), is
+refused with a ValueError that states the estimate, before anything is allocated.
 """
 
 from __future__ import annotations
@@ -209,15 +213,63 @@ def _round_capacity(n: float) -> int:
     return step * math.ceil(n / step)
 
 
+# Refuse a render whose estimated memory exceeds this many bytes (module-level: set
+# `diffrast.render.MEMORY_LIMIT` to allow more). The estimate counts the per-pixel buffers
+# (images, z-buffer / soft accumulators, their gradients' copies) and the fragment slots.
+MEMORY_LIMIT = 8 * 2**30
+_INT32_MAX = 2**31 - 1
+_SLOT_BYTES = 28  # tri, pixel, row, col, marker, index (int32) + valid (bool), per slot
+
+
+def _size_text(scene: Scene, settings: RenderSettings) -> str:
+    extra = f", sigma={float(settings.sigma):g}" if settings.mode == "soft" and not _is_traced(
+        settings.sigma) else ""
+    return f"{scene.mesh.num_faces} faces, {settings.mode} mode{extra}"
+
+
+def _check_slots(scene: Scene, settings: RenderSettings, slots: float) -> None:
+    """Slot indices are int32: more than 2^31 − 1 slots cannot be laid out (it used to end in
+    an OverflowError deep inside the rasterizer)."""
+    if slots > _INT32_MAX:
+        raise ValueError(
+            f"render: image {scene.camera.width}x{scene.camera.height} needs {slots:.3g} "
+            f"fragment slots ({_size_text(scene, settings)}), "
+            f"more than the {_INT32_MAX} an int32 slot index can address; render a smaller "
+            f"image or mesh, or lower sigma/eps (soft mode)")
+
+
+def estimate_memory(scene: Scene, settings: RenderSettings, capacity: int) -> int:
+    """Estimated bytes of one render's per-pixel buffers and `capacity` fragment slots."""
+    cam = scene.camera
+    itemsize = jnp.dtype(scene.mesh.vertices.dtype).itemsize
+    per_pixel = (24 if settings.mode == "hard" else 48) * itemsize
+    return cam.width * cam.height * per_pixel + capacity * _SLOT_BYTES
+
+
+def _check_memory(scene: Scene, settings: RenderSettings, capacity: int) -> None:
+    _check_slots(scene, settings, capacity)
+    need = estimate_memory(scene, settings, capacity)
+    if need > MEMORY_LIMIT:
+        cam = scene.camera
+        raise ValueError(
+            f"render: image {cam.width}x{cam.height} needs an estimated {need / 2**30:.1f} GiB "
+            f"({_size_text(scene, settings)}, {jnp.dtype(scene.mesh.vertices.dtype).name}, "
+            f"{capacity} fragment slots), over the limit of "
+            f"{MEMORY_LIMIT / 2**30:.1f} GiB (diffrast.render.MEMORY_LIMIT); render a smaller "
+            f"image")
+
+
 def plan_capacity(scene: Scene, settings: RenderSettings, margin: float = 1.25) -> int:
     """Fragment slots for this scene: `needed · margin`, rounded up to `2^k · (1 + j/8)`.
 
     Needs concrete (untraced) inputs; call it outside `jit`/`vmap`/`grad` and pass the result
-    as `RenderSettings(capacity=...)` (for a batch, plan each item and take the max).
+    as `RenderSettings(capacity=...)` (for a batch, plan each item and take the max). Raises
+    ValueError when more slots are needed than an int32 index can address.
     """
     if _is_traced((scene, settings)):
         raise ValueError("plan_capacity needs concrete inputs: call it outside jit/vmap/grad")
     needed = float(_fragments_needed(scene, settings))
+    _check_slots(scene, settings, needed * margin)
     return _round_capacity(needed * margin)
 
 
@@ -246,6 +298,7 @@ def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput
             capacity = plan_capacity(scene, settings)
     chunk = min(settings.chunk, capacity)
     capacity = chunk * math.ceil(capacity / chunk)
+    _check_memory(scene, settings, capacity)  # before anything is allocated
     return _render(scene, settings, capacity, chunk)
 
 

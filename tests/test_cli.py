@@ -375,3 +375,15 @@ def test_real_signal_during_write_is_one_line_and_leaves_no_files(tmp_path, sig,
     assert result.returncode == code, result.stderr
     assert one_line(result.stderr) == f"diffrast: error: {message}"
     assert list(out.iterdir()) == []
+
+
+def test_huge_size_is_refused_with_the_estimate(tmp_path, capsys):
+    need_renderer()
+    scene = tmp_path / "s.toml"
+    scene.write_text('[mesh]\nbuiltin = "cube"\n')
+    rc = cli.main(["render", str(scene), "--size", "16384x16384", "-o", str(tmp_path / "o.png")])
+    assert rc == 2
+    line = one_line(capsys.readouterr().err)
+    assert line.startswith(f"diffrast: error: {scene}: render: image 16384x16384 needs an "
+                           f"estimated ") and "GiB" in line
+    assert list(tmp_path.iterdir()) == [scene]

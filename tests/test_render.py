@@ -254,3 +254,31 @@ def test_mirroring_model_renders_like_transform_mesh(shading):
     np.testing.assert_array_equal(direct.face, moved.face)
     np.testing.assert_allclose(direct.rgb, moved.rgb, atol=1e-9)
     np.testing.assert_allclose(direct.normal, moved.normal, atol=1e-9)
+
+
+def _big_scene(mesh, size):
+    cam = dr.Camera.look_at(jnp.array([2.0, 1.5, 2.5]), jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]),
+                            fov_y=40.0, width=size, height=size)
+    return dr.Scene(mesh, cam, (dr.AmbientLight(),), dr.Material())
+
+
+def test_huge_image_is_refused_before_allocating():
+    """8192x8192: the estimate (per-pixel buffers + planned slots) exceeds MEMORY_LIMIT."""
+    scene = _big_scene(dr.cube(), 8192)
+    with pytest.raises(ValueError, match=r"^render: image 8192x8192 needs an estimated "
+                                         r"\d+\.\d GiB \(12 faces, hard mode, float32, \d+ "
+                                         r"fragment slots\), over the limit of 8\.0 GiB"):
+        dr.render(scene)
+
+
+def test_int32_slot_overflow_is_a_clear_error():
+    """1024x1024, 5120 faces, soft σ = 1 (every triangle's box is the whole image): more slots
+    than int32 indices; planning used to go on to an OverflowError in the rasterizer."""
+    scene = _big_scene(dr.icosphere(4), 1024)
+    settings = dr.RenderSettings(mode="soft", sigma=1.0)
+    message = (r"^render: image 1024x1024 needs 2\.\d+e\+09 fragment slots \(5120 faces, soft "
+               r"mode, sigma=1\), more than the 2147483647 an int32 slot index can address")
+    with pytest.raises(ValueError, match=message):
+        dr.plan_capacity(scene, settings)
+    with pytest.raises(ValueError, match=message):
+        dr.render(scene, settings)
