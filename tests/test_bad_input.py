@@ -1,0 +1,278 @@
+"""The bad-input table of docs/BAD_INPUT.md, one test per CLI row, run as a user would.
+
+Each row runs ``python -m diffrast ...`` in a subprocess (an 8x8 image at most, so no row
+compiles much) and checks the exit code, that stderr is exactly one line ``diffrast: error:
+...`` (the text in the table) without a traceback, and that nothing is left behind: no output
+file, no hidden temporary file. Rows of the table that are about the Python API name the
+existing test that checks them; `test_table_names_every_row` keeps the table and this file
+in step.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import diffrast
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TABLE = ROOT / "docs" / "BAD_INPUT.md"
+
+CUBE = '[mesh]\nbuiltin = "cube"\n[camera]\nwidth = 8\nheight = 8\n'
+TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+
+
+def scene(extra: str = "", mesh: str | None = None) -> str:
+    """The 8x8 cube scene, or one with `mesh.path = mesh`, plus more TOML."""
+    head = f'[mesh]\npath = "{mesh}"\n' if mesh else '[mesh]\nbuiltin = "cube"\n'
+    if "[camera]" in extra:
+        return head + extra.replace("[camera]\n", "[camera]\nwidth = 8\nheight = 8\n", 1)
+    return head + "[camera]\nwidth = 8\nheight = 8\n" + extra
+
+
+def png(shape=(8, 8, 3), dtype=np.uint8) -> bytes:
+    data = np.random.default_rng(0).integers(0, np.iinfo(dtype).max, shape, dtype=dtype)
+    buffer = io.BytesIO()
+    Image.fromarray(data).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def png16_truncated() -> bytes:
+    data = png((8, 8), np.uint16)
+    assert data[24] == 16  # a 16-bit PNG, decoded by diffrast's own reader
+    return data[: len(data) * 2 // 3]
+
+
+FIT = ["fit", "{tmp}/s.toml", "--target", "{tmp}/t.png", "--free", "material"]
+
+# id: (files to create, argv, exit code, stderr line; a trailing "..." matches a prefix)
+CLI_ROWS = {
+    # --- the command line itself
+    "no-command": ({}, [], 2,
+                   "diffrast: error: a command is required (render, fit, demo); see diffrast --help"),
+    "unknown-command": ({}, ["frobnicate"], 2,
+                        "diffrast: error: argument COMMAND: invalid choice: 'frobnicate' (choose "
+                        "from 'render', 'fit', 'demo') (see diffrast --help)"),
+    "bad-mode-option": ({"s.toml": CUBE}, ["render", "{tmp}/s.toml", "--mode", "medium"], 2,
+                        "diffrast: error: argument --mode: invalid choice: 'medium' (choose from "
+                        "'hard', 'soft') (see diffrast render --help)"),
+    "size-zero": ({"s.toml": CUBE}, ["render", "{tmp}/s.toml", "--size", "0x64"], 2,
+                  "diffrast: error: argument --size: width must be in [1, 16384], got 0 (see "
+                  "diffrast render --help)"),
+    "size-huge": ({"s.toml": CUBE}, ["render", "{tmp}/s.toml", "--size", "16384x16384", "-o",
+                                     "{tmp}/o.png"], 2,
+                  "diffrast: error: {tmp}/s.toml: render: image 16384x16384 needs an estimated "
+                  "..."),
+    # --- scene files
+    "scene-missing": ({}, ["render", "{tmp}/none.toml", "-o", "{tmp}/o.png"], 2,
+                      "diffrast: error: {tmp}/none.toml: scene file not found"),
+    "toml-syntax": ({"s.toml": "[mesh\n"}, ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                    "diffrast: error: {tmp}/s.toml: invalid TOML: Expected ']' at the end of a "
+                    "table declaration (at line 1, column 6)"),
+    "unknown-key": ({"s.toml": scene("[camera]\nfovy = 30\n")},
+                    ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                    "diffrast: error: {tmp}/s.toml: camera.fovy: unknown key (did you mean "
+                    "'fov_y'? ..."),
+    "unknown-table": ({"s.toml": CUBE + "[cameras]\n"},
+                      ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                      "diffrast: error: {tmp}/s.toml: cameras: unknown top-level table or key "
+                      "(did you mean 'camera'? ..."),
+    "wrong-type": ({"s.toml": '[mesh]\nbuiltin = "cube"\n[camera]\nwidth = "big"\n'},
+                   ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                   "diffrast: error: {tmp}/s.toml: camera.width: expected an integer, got a "
+                   "string ('big')"),
+    "near-zero": ({"s.toml": scene("[camera]\nnear = 0\n")},
+                  ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                  "diffrast: error: {tmp}/s.toml: camera.near: expected a number > 0, got 0"),
+    "near-not-below-far": ({"s.toml": scene("[camera]\nnear = 5\nfar = 5\n")},
+                           ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                           "diffrast: error: {tmp}/s.toml: camera.far: must be greater than "
+                           "camera.near (5), got 5"),
+    "fov-180": ({"s.toml": scene("[camera]\nfov_y = 180\n")},
+                ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                "diffrast: error: {tmp}/s.toml: camera.fov_y: expected a number > 0 and < 180, "
+                "got 180"),
+    "eye-is-target": ({"s.toml": scene("[camera]\neye = [1, 1, 1]\ntarget = [1, 1, 1]\n")},
+                      ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                      "diffrast: error: {tmp}/s.toml: camera.target: must differ from "
+                      "camera.eye, both are [1, 1, 1]"),
+    "up-zero": ({"s.toml": scene("[camera]\nup = [0, 0, 0]\n")},
+                ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                "diffrast: error: {tmp}/s.toml: camera.up: must not be all zero, got [0, 0, 0]"),
+    "width-zero": ({"s.toml": '[mesh]\nbuiltin = "cube"\n[camera]\nwidth = 0\n'},
+                   ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                   "diffrast: error: {tmp}/s.toml: camera.width: expected an integer in [1, "
+                   "16384], got 0"),
+    "scale-zero": ({"s.toml": scene("[transform]\nscale = [0, 1, 1]\n")},
+                   ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                   "diffrast: error: {tmp}/s.toml: transform.scale[0]: must not be 0 "
+                   "(degenerate model matrix)"),
+    "shininess-zero": ({"s.toml": scene("[material]\nshininess = 0\n")},
+                       ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                       "diffrast: error: {tmp}/s.toml: material.shininess: expected a number > "
+                       "0, got 0"),
+    "attenuation-zero": ({"s.toml": scene('[[light]]\ntype = "point"\nposition = [1, 1, 1]\n'
+                                          'attenuation = [0, 0, 0]\n')},
+                         ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                         "diffrast: error: {tmp}/s.toml: light[0].attenuation: must not be all "
+                         "zero, got [0, 0, 0]"),
+    "intensity-negative": ({"s.toml": scene('[[light]]\ntype = "ambient"\nintensity = -1\n')},
+                           ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                           "diffrast: error: {tmp}/s.toml: light[0].intensity: expected a "
+                           "number >= 0, got -1"),
+    "sigma-inf": ({"s.toml": scene("[render]\nsigma = inf\n")},
+                  ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                  "diffrast: error: {tmp}/s.toml: render.sigma: expected a finite number, got "
+                  "inf"),
+    # --- meshes
+    "mesh-missing": ({"s.toml": scene(mesh="none.obj")},
+                     ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                     "diffrast: error: {tmp}/s.toml: mesh.path: mesh file not found: "
+                     "{tmp}/none.obj"),
+    "mesh-empty": ({"s.toml": scene(mesh="m.obj"), "m.obj": ""},
+                   ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                   "diffrast: error: {tmp}/s.toml: mesh.path: cannot load mesh {tmp}/m.obj: "
+                   "load_mesh: '{tmp}/m.obj' contains no triangles"),
+    "mesh-corrupt": ({"s.toml": scene(mesh="m.ply"), "m.ply": b"ply\nnot really\x00\x01\x02"},
+                     ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                     "diffrast: error: {tmp}/s.toml: mesh.path: cannot load mesh {tmp}/m.ply: "
+                     "load_mesh: trimesh could not read '{tmp}/m.ply': ..."),
+    "mesh-nan-vertex": ({"s.toml": scene(mesh="m.obj"),
+                         "m.obj": "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n"},
+                        ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                        "diffrast: error: {tmp}/s.toml: mesh.path: cannot load mesh {tmp}/m.obj:"
+                        " load_mesh: '{tmp}/m.obj': Mesh(vertices=...) must be finite; got "
+                        "NaN/inf at 1 vertex, the first at vertex 1: [nan, 0.0, 0.0]"),
+    "obj-index-zero": ({"s.toml": scene(mesh="m.obj"), "m.obj": TRI + "f 0 1 2\n"},
+                       ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                       "diffrast: error: {tmp}/s.toml: mesh.path: cannot load mesh {tmp}/m.obj: "
+                       "load_mesh: '{tmp}/m.obj' line 4: face index 0 is invalid (OBJ indices "
+                       "start at 1; negative ones count back from the last vertex)"),
+    "obj-index-out-of-range": ({"s.toml": scene(mesh="m.obj"), "m.obj": TRI + "f 1 2 4\n"},
+                               ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 2,
+                               "diffrast: error: {tmp}/s.toml: mesh.path: cannot load mesh "
+                               "{tmp}/m.obj: load_mesh: '{tmp}/m.obj' line 4: face index 4 is "
+                               "out of range (the file has 3 vertices)"),
+    "obj-quad": ({"s.toml": scene(mesh="m.obj"),
+                  "m.obj": "v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nf 1 2 3 4\n"},
+                 ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 0, None),
+    "up-parallel-to-view": ({"s.toml": scene("[camera]\neye = [0, 3, 0]\nup = [0, 1, 0]\n")},
+                            ["render", "{tmp}/s.toml", "-o", "{tmp}/o.png"], 0, None),
+    # --- output paths (refused before anything is loaded or rendered)
+    "output-unknown-suffix": ({"s.toml": CUBE}, ["render", "{tmp}/s.toml", "-o", "{tmp}/o.xyz"],
+                              2, "diffrast: error: -o {tmp}/o.xyz: unknown image format '.xyz'; "
+                                 "use .png (or .jpg, .bmp, .tif)"),
+    "output-is-a-folder": ({"s.toml": CUBE, "d/keep.txt": ""},
+                           ["render", "{tmp}/s.toml", "-o", "{tmp}/d"], 2,
+                           "diffrast: error: -o {tmp}/d: is a folder; give a file name such as "
+                           "{tmp}/d/image.png"),
+    "output-parent-is-a-file": ({"s.toml": CUBE}, ["render", "{tmp}/s.toml", "-o",
+                                                   "{tmp}/s.toml/o.png"], 2,
+                                "diffrast: error: -o {tmp}/s.toml/o.png: '{tmp}/s.toml' is not "
+                                "a folder"),
+    # --- fit
+    "target-missing": ({"s.toml": CUBE}, FIT + ["-o", "{tmp}/out"], 2,
+                       "diffrast: error: {tmp}/t.png: cannot read target image: load_image: no "
+                       "such file: '{tmp}/t.png'"),
+    "target-truncated-16-bit": ({"s.toml": CUBE, "t.png": png16_truncated()},
+                                FIT + ["-o", "{tmp}/out"], 2,
+                                "diffrast: error: {tmp}/t.png: cannot read target image: "
+                                "load_image: '{tmp}/t.png' is a corrupt or truncated 16-bit PNG "
+                                "(Error -5 while decompressing data: incomplete or truncated "
+                                "stream)"),
+    "target-not-an-image": ({"s.toml": CUBE, "t.png": b"\x89PNG\r\n\x1a\njunk"},
+                            FIT + ["-o", "{tmp}/out"], 2,
+                            "diffrast: error: {tmp}/t.png: cannot read target image: load_image: "
+                            "cannot read '{tmp}/t.png' as an image: cannot identify image file "
+                            "'{tmp}/t.png'"),
+    "target-size-mismatch": ({"s.toml": CUBE, "t.png": png((6, 8, 3))},
+                             FIT + ["-o", "{tmp}/out"], 2,
+                             "diffrast: error: {tmp}/t.png: target image is 8x6 but its camera "
+                             "({tmp}/s.toml) renders 8x8; the sizes must match"),
+    "camera-count-mismatch": ({"s.toml": CUBE, "t.png": png(), "c.toml": "[camera]\n"},
+                              FIT + ["--camera", "{tmp}/c.toml", "--camera", "{tmp}/c.toml", "-o",
+                                     "{tmp}/out"], 2,
+                              "diffrast: error: give one --camera per --target (1 targets, 2 "
+                              "cameras), or none"),
+    "free-name-unknown": ({"s.toml": CUBE, "t.png": png()},
+                          ["fit", "{tmp}/s.toml", "--target", "{tmp}/t.png", "--free", "materal",
+                           "-o", "{tmp}/out"], 2,
+                          "diffrast: error: free: unknown parameter 'materal' (did you mean "
+                          "'material'?); use groups pose, camera, light, material, colors or "
+                          "dotted names such as pose.rotation, camera.eye, light[1].position, "
+                          "material.ks"),
+    "learning-rate-negative": ({"s.toml": CUBE}, FIT + ["--learning-rate", "-1", "-o",
+                                                        "{tmp}/out"], 2,
+                               "diffrast: error: argument --learning-rate: must be a finite "
+                               "number > 0, got -1 (see diffrast fit --help)"),
+    "steps-zero": ({"s.toml": CUBE}, FIT + ["--steps", "0", "-o", "{tmp}/out"], 2,
+                   "diffrast: error: argument --steps: must be an integer >= 1, got 0 (see "
+                   "diffrast fit --help)"),
+    "fit-output-is-a-file": ({"s.toml": CUBE, "t.png": png()}, FIT + ["-o", "{tmp}/s.toml"], 2,
+                             "diffrast: error: -o {tmp}/s.toml: exists and is not a folder"),
+}  # fmt: skip
+
+
+def _write(folder: pathlib.Path, files: dict) -> None:
+    for name, content in files.items():
+        path = folder / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            path.write_text(content)
+
+
+def _all_files(folder: pathlib.Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*")}
+
+
+def run_cli(args: list[str], cwd: pathlib.Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(pathlib.Path(diffrast.__file__).parents[1]),
+               JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, "-m", "diffrast", *args], capture_output=True,
+                          text=True, env=env, cwd=cwd, timeout=120)
+
+
+@pytest.mark.parametrize("row", CLI_ROWS)
+def test_cli_row(tmp_path, row):
+    files, argv, code, expected = CLI_ROWS[row]
+    _write(tmp_path, files)
+    before = _all_files(tmp_path)
+    result = run_cli([a.format(tmp=tmp_path) for a in argv], cwd=tmp_path)
+    assert result.returncode == code, result.stderr
+    assert "Traceback" not in result.stderr
+    if code == 0:
+        assert result.stderr == "" and result.stdout.startswith(f"wrote {tmp_path}/o.png")
+        assert _all_files(tmp_path) == before | {"o.png"}
+        image = np.asarray(Image.open(tmp_path / "o.png"))
+        assert image.shape == (8, 8, 3) and image.max() > 0  # something was drawn
+        return
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1, result.stderr
+    expected = expected.format(tmp=tmp_path)
+    if expected.endswith("..."):
+        assert lines[0].startswith(expected[:-3]), lines[0]
+    else:
+        assert lines[0] == expected
+    assert _all_files(tmp_path) == before  # no output, no hidden temporary file
+
+
+def test_table_names_every_row():
+    """Every CLI row is in docs/BAD_INPUT.md, and every test the table names exists."""
+    text = TABLE.read_text(encoding="utf-8")
+    for row in CLI_ROWS:
+        assert f"test_cli_row[{row}]" in text, row
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "`tests/" in line]
+    assert len(rows) >= 30
+    for path, name in re.findall(r"`(tests/test_\w+\.py)::(test_\w+)", text):
+        source = (ROOT / path).read_text(encoding="utf-8")
+        assert f"def {name}(" in source, f"{path}::{name}"
