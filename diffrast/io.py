@@ -49,26 +49,35 @@ def _atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
     path = pathlib.Path(path)
     if not path.parent.is_dir():
         raise FileNotFoundError(f"cannot write '{path}': folder '{path.parent}' does not exist")
-    fd, tmp = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
-    )
-    os.close(fd)
-    tmp = pathlib.Path(tmp)
-    try:
+    tmp = None
+    try:  # the temporary file is removed on any exception, KeyboardInterrupt included
+        fd, name = tempfile.mkstemp(
+            dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
+        )
+        tmp = pathlib.Path(name)
+        os.close(fd)
         yield tmp
         mode = stat.S_IMODE(path.stat().st_mode) if path.exists() else 0o644
         os.chmod(tmp, mode)  # mkstemp creates 0600 files
         os.replace(tmp, path)
     finally:
-        tmp.unlink(missing_ok=True)
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
 
 
 def _atomic_write(path: PathLike, data: bytes | str) -> None:
-    """Write ``data`` (str as UTF-8) to ``path`` atomically."""
+    """Write ``data`` (str as UTF-8, newlines as written) to ``path`` atomically and durably
+    (flushed to disk before the rename). The one atomic writer of the project: images, meshes,
+    scene files and the fit's JSON all go through it."""
     if isinstance(data, str):
         data = data.encode("utf-8")
     with _atomic_path(path) as tmp:
         tmp.write_bytes(data)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def _existing_file(path: PathLike, what: str) -> pathlib.Path:
@@ -139,6 +148,44 @@ def _apply_transform(arrays: dict, matrix: np.ndarray) -> dict:
     return out
 
 
+def _check_obj_indices(path: pathlib.Path) -> None:
+    """Reject OBJ face indices trimesh would misread or report obscurely.
+
+    OBJ indices are 1-based (negative ones count back from the last vertex read so far);
+    trimesh silently turns an index 0 into the last vertex, so it is rejected here, as are
+    indices past the vertex count, with the line number.
+    """
+    n_v, top, top_line = 0, 0, 0
+    with open(path, "rb") as fh:
+        for lineno, line in enumerate(fh, 1):
+            head = line[:2]
+            if head in (b"v ", b"v\t"):
+                n_v += 1
+            elif head in (b"f ", b"f\t"):
+                for token in line.split()[1:]:
+                    try:
+                        index = int(token.split(b"/")[0])
+                    except ValueError:
+                        break  # not ours to judge: trimesh reports what it cannot parse
+                    if index == 0:
+                        raise ValueError(
+                            f"load_mesh: '{path}' line {lineno}: face index 0 is invalid (OBJ "
+                            f"indices start at 1; negative ones count back from the last vertex)"
+                        )
+                    if index < 0 and -index > n_v:
+                        raise ValueError(
+                            f"load_mesh: '{path}' line {lineno}: face index {index} is out of "
+                            f"range (only {n_v} vertices precede it)"
+                        )
+                    if index > top:
+                        top, top_line = index, lineno
+    if top > n_v:
+        raise ValueError(
+            f"load_mesh: '{path}' line {top_line}: face index {top} is out of range (the file "
+            f"has {n_v} vertices)"
+        )
+
+
 def _to_mesh(arrays: dict, dtype: DTypeLike, cast_textures: dict) -> Mesh:
     """A `Mesh` from `_geometry_arrays` output; ``cast_textures`` maps ``id(numpy texture)`` to
     its cast array, so geometries sharing a texture keep sharing it (see `merge_meshes`)."""
@@ -174,7 +221,9 @@ def load_mesh(
         dtype: floating dtype of the returned arrays (float32 by default).
 
     Returns:
-        A `Mesh`. Polygons are triangulated (by trimesh). A scene (GLB, multi-object OBJ, ...)
+        A `Mesh`. Polygons are triangulated by trimesh as a fan from their first corner
+        (right for convex polygons only); OBJ line and point elements (fewer than 3 indices)
+        are dropped. A scene (GLB, multi-object OBJ, ...)
         is flattened into one mesh with each geometry's scene-graph transform applied; units
         are untouched. ``colors``: the file's vertex colours as RGB in [0, 1] (the stored
         values / 255, no colour-space conversion; face colours are averaged onto vertices);
@@ -184,9 +233,13 @@ def load_mesh(
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        ValueError: trimesh cannot read it, or it contains no triangles.
+        ValueError: trimesh cannot read it, it contains no triangles, a vertex (or normal,
+            colour, uv) is NaN/inf, or (OBJ) a face index is 0 or out of range; the message
+            names the file (and the line for OBJ indices).
     """
     path = _existing_file(path, "load_mesh")
+    if path.suffix.lower() == ".obj":
+        _check_obj_indices(path)
     try:
         loaded = trimesh.load(path, process=process)
     except Exception as err:  # trimesh raises many types for unreadable files
@@ -208,7 +261,10 @@ def load_mesh(
     if not arrays:
         raise ValueError(f"load_mesh: '{path}' contains no triangles")
     cast_textures: dict = {}
-    meshes = [_to_mesh(a, dtype, cast_textures) for a in arrays]
+    try:
+        meshes = [_to_mesh(a, dtype, cast_textures) for a in arrays]
+    except ValueError as err:  # e.g. NaN/inf vertices: say which file
+        raise ValueError(f"load_mesh: '{path}': {err}") from err
     return meshes[0] if len(meshes) == 1 else merge_meshes(meshes)
 
 
@@ -411,11 +467,19 @@ def load_image(path: PathLike) -> np.ndarray:
     """
     path = _existing_file(path, "load_image")
     if _png_bit_depth(path) == 16:
-        pixels, scale = _read_png16(path), 65535.0
+        try:
+            pixels, scale = _read_png16(path), 65535.0
+        except (zlib.error, struct.error, ValueError, IndexError) as err:
+            if str(err).startswith("load_image:"):
+                raise
+            raise ValueError(f"load_image: '{path}' is a corrupt or truncated 16-bit PNG "
+                             f"({err})") from err
     else:
         try:
             pixels, scale = _pillow_image(path)
-        except OSError as err:  # PIL.UnidentifiedImageError is an OSError
+        # PIL.UnidentifiedImageError is an OSError; a damaged PNG can also raise SyntaxError
+        # ("broken PNG file"), zlib.error, struct.error or EOFError
+        except (OSError, SyntaxError, ValueError, zlib.error, struct.error, EOFError) as err:
             raise ValueError(f"load_image: cannot read '{path}' as an image: {err}") from err
     if pixels.shape[-1] in (1, 2):  # grey (+ alpha) → RGB (+ alpha)
         grey = pixels[..., :1]

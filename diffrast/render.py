@@ -13,10 +13,15 @@ changes never recompile. Under an outer
 `16·P + 4·T` (soft) is used, and if the scene needs more, rendering fails with an error that
 says so — call `plan_capacity(scene, settings)` outside the transformation and pass
 `capacity=` explicitly. An image is never silently incomplete.
+
+Size limits: a scene that needs more than 2^31 − 1 slots (int32 indices), or whose estimated
+memory (`estimate_memory`: per-pixel buffers and slots) exceeds `MEMORY_LIMIT` (8 GiB), is
+refused with a ValueError that states the estimate, before anything is allocated.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -28,9 +33,9 @@ from . import transforms as tf
 from ._numerics import as_float
 from .blend import hard_blend, soft_blend
 from .camera import Camera
-from .mesh import Mesh
+from .mesh import Mesh, vertex_normals
 from .raster import expand_fragments, pixel_bounds, setup_triangles
-from .shading import Material, check_lights
+from .shading import Material, check_lights, check_values
 from .surface import SHADING_MODES, fragment_depth, prepare_surface
 from .visibility import soft_candidates, zbuffer
 
@@ -55,6 +60,8 @@ class Scene(eqx.Module):
         if not isinstance(material, Material):
             raise TypeError(f"Scene(material=...) must be a diffrast.Material; got "
                             f"{type(material).__name__}")
+        if mesh.num_faces == 0:
+            raise ValueError("Scene(mesh=...) has no faces; a scene needs at least one triangle")
         self.mesh = mesh
         self.camera = camera
         self.lights = check_lights(lights)
@@ -110,11 +117,7 @@ class RenderSettings(eqx.Module):
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
                 raise ValueError(f"RenderSettings({name}=...) must be a positive int; got {v!r}")
         for name, v in (("sigma", sigma), ("gamma", gamma)):
-            try:
-                if not float(v) > 0:
-                    raise ValueError(f"RenderSettings({name}=...) must be > 0; got {float(v)}")
-            except TypeError:
-                pass
+            check_values(v, f"RenderSettings({name}=...)", gt=0)
         try:
             if not 0 < float(eps) < 0.5:
                 raise ValueError(f"RenderSettings(eps=...) must be in (0, 0.5); got {float(eps)}")
@@ -129,7 +132,9 @@ class RenderSettings(eqx.Module):
         if self.background.shape != (3,):
             raise ValueError(f"RenderSettings(background=...) must have shape (3,); got "
                              f"{self.background.shape}")
-        self.background_depth = as_float(background_depth)
+        check_values(self.background, "RenderSettings(background=...)", ge=0, le=1)
+        self.background_depth = check_values(as_float(background_depth),
+                                             "RenderSettings(background_depth=...)", ge=0)
         self.cull_backfaces = bool(cull_backfaces)
         self.capacity = capacity
         self.chunk = chunk
@@ -163,12 +168,30 @@ def _radius_px(settings: RenderSettings, width: int, height: int):
     return r_ndc * (min(width, height) / 2)
 
 
-def _triangles(scene: Scene, settings: RenderSettings):
+def _world_mesh(scene: Scene) -> Mesh:
+    """`scene.mesh` with its faces counter-clockwise seen from outside *in the world*.
+
+    A mirroring model (`det(model[:3, :3]) < 0`) reverses every face's winding, as
+    `transform_mesh` does, so rendering with `model` equals rendering
+    `transform_mesh(mesh, model)` (back-face culling and face normals included). Vertex
+    normals are taken from the object-space mesh before the flip (then mapped by the normal
+    matrix), so they stay outward too.
+    """
+    mesh = scene.mesh
+    mirror = jnp.linalg.det(scene.model[:3, :3]) < 0
+    normals = mesh.normals if mesh.normals is not None else vertex_normals(mesh.vertices,
+                                                                           mesh.faces)
+    faces = jnp.where(mirror, mesh.faces[:, ::-1], mesh.faces)
+    return dataclasses.replace(mesh, faces=faces, normals=normals)
+
+
+def _triangles(scene: Scene, settings: RenderSettings, mesh: Mesh | None = None):
     cam = scene.camera
-    world = tf.transform_points(scene.model, scene.mesh.vertices)
+    mesh = _world_mesh(scene) if mesh is None else mesh
+    world = tf.transform_points(scene.model, mesh.vertices)
     clip = tf.transform_points_homogeneous(cam.projection @ cam.view, world)
-    return setup_triangles(clip, scene.mesh.faces, cam.width, cam.height,
-                           settings.cull_backfaces, exact=settings.mode == "hard")
+    return setup_triangles(clip, mesh.faces, cam.width, cam.height, settings.cull_backfaces,
+                           exact=settings.mode == "hard")
 
 
 @eqx.filter_jit
@@ -191,15 +214,63 @@ def _round_capacity(n: float) -> int:
     return step * math.ceil(n / step)
 
 
+# Refuse a render whose estimated memory exceeds this many bytes (module-level: set
+# `diffrast.render.MEMORY_LIMIT` to allow more). The estimate counts the per-pixel buffers
+# (images, z-buffer / soft accumulators, their gradients' copies) and the fragment slots.
+MEMORY_LIMIT = 8 * 2**30
+_INT32_MAX = 2**31 - 1
+_SLOT_BYTES = 28  # tri, pixel, row, col, marker, index (int32) + valid (bool), per slot
+
+
+def _size_text(scene: Scene, settings: RenderSettings) -> str:
+    extra = f", sigma={float(settings.sigma):g}" if settings.mode == "soft" and not _is_traced(
+        settings.sigma) else ""
+    return f"{scene.mesh.num_faces} faces, {settings.mode} mode{extra}"
+
+
+def _check_slots(scene: Scene, settings: RenderSettings, slots: float) -> None:
+    """Slot indices are int32: more than 2^31 − 1 slots cannot be laid out (it used to end in
+    an OverflowError deep inside the rasterizer)."""
+    if slots > _INT32_MAX:
+        raise ValueError(
+            f"render: image {scene.camera.width}x{scene.camera.height} needs {slots:.3g} "
+            f"fragment slots ({_size_text(scene, settings)}), "
+            f"more than the {_INT32_MAX} an int32 slot index can address; render a smaller "
+            f"image or mesh, or lower sigma/eps (soft mode)")
+
+
+def estimate_memory(scene: Scene, settings: RenderSettings, capacity: int) -> int:
+    """Estimated bytes of one render's per-pixel buffers and `capacity` fragment slots."""
+    cam = scene.camera
+    itemsize = jnp.dtype(scene.mesh.vertices.dtype).itemsize
+    per_pixel = (24 if settings.mode == "hard" else 48) * itemsize
+    return cam.width * cam.height * per_pixel + capacity * _SLOT_BYTES
+
+
+def _check_memory(scene: Scene, settings: RenderSettings, capacity: int) -> None:
+    _check_slots(scene, settings, capacity)
+    need = estimate_memory(scene, settings, capacity)
+    if need > MEMORY_LIMIT:
+        cam = scene.camera
+        raise ValueError(
+            f"render: image {cam.width}x{cam.height} needs an estimated {need / 2**30:.1f} GiB "
+            f"({_size_text(scene, settings)}, {jnp.dtype(scene.mesh.vertices.dtype).name}, "
+            f"{capacity} fragment slots), over the limit of "
+            f"{MEMORY_LIMIT / 2**30:.1f} GiB (diffrast.render.MEMORY_LIMIT); render a smaller "
+            f"image")
+
+
 def plan_capacity(scene: Scene, settings: RenderSettings, margin: float = 1.25) -> int:
     """Fragment slots for this scene: `needed · margin`, rounded up to `2^k · (1 + j/8)`.
 
     Needs concrete (untraced) inputs; call it outside `jit`/`vmap`/`grad` and pass the result
-    as `RenderSettings(capacity=...)` (for a batch, plan each item and take the max).
+    as `RenderSettings(capacity=...)` (for a batch, plan each item and take the max). Raises
+    ValueError when more slots are needed than an int32 index can address.
     """
     if _is_traced((scene, settings)):
         raise ValueError("plan_capacity needs concrete inputs: call it outside jit/vmap/grad")
     needed = float(_fragments_needed(scene, settings))
+    _check_slots(scene, settings, needed * margin)
     return _round_capacity(needed * margin)
 
 
@@ -228,6 +299,7 @@ def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput
             capacity = plan_capacity(scene, settings)
     chunk = min(settings.chunk, capacity)
     capacity = chunk * math.ceil(capacity / chunk)
+    _check_memory(scene, settings, capacity)  # before anything is allocated
     return _render(scene, settings, capacity, chunk)
 
 
@@ -236,10 +308,11 @@ def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -
     cam = scene.camera
     width, height = cam.width, cam.height
     cull = settings.cull_backfaces
-    tris = _triangles(scene, settings)
+    mesh = _world_mesh(scene)
+    tris = _triangles(scene, settings, mesh)
     radius = _radius_px(settings, width, height)
     slots = expand_fragments(pixel_bounds(tris, width, height, radius), width, height, capacity)
-    surface = prepare_surface(scene.mesh, scene.model, cam, scene.material, scene.lights,
+    surface = prepare_surface(mesh, scene.model, cam, scene.material, scene.lights,
                               settings.shading, two_sided=not cull, tris=tris,
                               stacked=settings.mode == "soft")
     background = settings.background.astype(tris.area2.dtype)

@@ -227,6 +227,48 @@ def test_load_mesh_errors_name_the_path(tmp_path):
         save_mesh(icosphere(0), tmp_path / "no" / "such" / "dir.ply")
 
 
+BAD_OBJ = {
+    "index 0": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n",
+                r"zero\.obj' line 4: face index 0 is invalid \(OBJ indices start at 1"),
+    "index past the end": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 9\n",
+                           r"line 5: face index 9 is out of range \(the file has 3 vertices\)"),
+    "negative past the start": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/1 2/2 -7/3\n",
+                                r"line 4: face index -7 is out of range \(only 3 vertices "
+                                r"precede it\)"),
+    "nan vertex": ("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
+                   r"zero\.obj': Mesh\(vertices=\.\.\.\) must be finite; got NaN/inf at 1 "
+                   r"vertex, the first at vertex 1: \[nan, 0\.0, 0\.0\]"),
+    "inf vertex": ("v 0 0 0\nv 1 0 0\nv 0 inf 0\nf 1 2 3\n", r"must be finite.*vertex 2"),
+    "empty file": ("", r"zero\.obj' contains no triangles"),
+    "only lines": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\nl 2 3\n", r"contains no triangles"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", BAD_OBJ)
+def test_bad_obj_files_are_rejected_with_file_and_line(tmp_path, case):
+    text, pattern = BAD_OBJ[case]
+    path = tmp_path / "zero.obj"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=pattern):
+        load_mesh(path)
+
+
+def test_obj_negative_indices_and_pentagons_are_fine(tmp_path):
+    """Relative (negative) OBJ indices are valid; a pentagon becomes a 3-triangle fan."""
+    path = tmp_path / "penta.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0.5 1.5 0\nv 0 1 0\nf -5 -4 -3 -2 -1\n")
+    mesh = load_mesh(path)
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2], [0, 2, 3], [0, 3, 4]])
+
+
+def test_nan_vertex_in_a_ply_is_rejected(tmp_path):
+    path = tmp_path / "bad.ply"
+    tm = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, np.nan, 0]], [[0, 1, 2]], process=False)
+    path.write_bytes(tm.export(file_type="ply"))
+    with pytest.raises(ValueError, match=r"bad\.ply': Mesh\(vertices=\.\.\.\) must be finite"):
+        load_mesh(path)
+
+
 # --------------------------------------------------------------------------- atomic writes
 
 
@@ -337,6 +379,33 @@ def test_image_errors(tmp_path):
     with pytest.raises(ValueError, match="unknown image format"):
         save_image(tmp_path / "image.nope", np.zeros((2, 2, 3)))
     assert _files(tmp_path) == ["fake.png"]
+
+
+@pytest.mark.parametrize("cut", [0.3, 0.6, 0.9])
+def test_truncated_16_bit_png_is_a_value_error(tmp_path, cut):
+    """A cut-off 16-bit PNG gave a bare zlib.error traceback; now a ValueError naming it."""
+    path = tmp_path / "deep.png"
+    rng = np.random.default_rng(1)
+    _write_png16(path, rng.integers(0, 65536, (16, 16, 3), dtype=np.uint16))
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * cut)])
+    with pytest.raises(ValueError, match=r"load_image: '.*deep\.png' is (a corrupt or truncated "
+                                         r"16-bit PNG|not a valid PNG)"):
+        load_image(path)
+
+
+def test_interrupted_write_leaves_no_temporary_file(tmp_path, monkeypatch):
+    """KeyboardInterrupt (not an Exception) mid-write: no output, no hidden temporary file."""
+    def interrupted(self, data):
+        with open(self, "wb") as f:
+            f.write(data[:10])
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pathlib.Path, "write_bytes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        save_image(tmp_path / "o.png", np.zeros((4, 4, 3)))
+    monkeypatch.undo()
+    assert _files(tmp_path) == []
 
 
 def test_save_gif(tmp_path):

@@ -211,3 +211,74 @@ def test_scales_80k_faces_soft_with_gradients_under_1gb():
     peak = (mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes)
     assert cap > 2_000_000  # a real, dense workload (millions of fragment slots)
     assert peak < 1 << 30, f"peak {peak / 2**20:.0f} MiB for {cap} slots"
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"sigma": -1.0}, r"RenderSettings\(sigma=\.\.\.\) must be > 0; got -1\.0"),
+    ({"sigma": 0.0}, r"RenderSettings\(sigma=\.\.\.\) must be > 0; got 0\.0"),
+    ({"sigma": float("inf")}, r"RenderSettings\(sigma=\.\.\.\) must be finite; got inf"),
+    ({"gamma": float("nan")}, r"RenderSettings\(gamma=\.\.\.\) must be finite; got nan"),
+    ({"gamma": -1e-4}, r"RenderSettings\(gamma=\.\.\.\) must be > 0"),
+    ({"background": (0.0, -1.0, 0.0)}, r"RenderSettings\(background=\.\.\.\) must have every"),
+    ({"background_depth": float("inf")}, r"RenderSettings\(background_depth=\.\.\.\) must be"),
+])
+def test_settings_reject_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        dr.RenderSettings(**kwargs)
+
+
+def test_settings_traced_sigma_is_not_checked():
+    assert jax.jit(lambda s: dr.RenderSettings(sigma=s).sigma)(jnp.array(-1.0)) == -1.0
+
+
+@pytest.mark.parametrize("shading", ["flat", "phong"])
+def test_mirroring_model_renders_like_transform_mesh(shading):
+    """det(model[:3, :3]) < 0: render flips the front-face test like `transform_mesh` flips the
+    winding, so `render(model=M)` equals `render(transform_mesh(mesh, M))` (hard, culling on).
+    It used to cull the outside and show the inside of the mirrored object."""
+    mesh = dr.default_object()
+    mesh = dr.Mesh(vertices=mesh.vertices.astype(jnp.float64), faces=mesh.faces,
+                   colors=None if mesh.colors is None else mesh.colors.astype(jnp.float64))
+    mirror = (tf.translate(jnp.array([0.1, 0.0, -0.2])) @ tf.rotation_from_rotvec(
+        jnp.array([0.2, 0.6, -0.1])) @ tf.scale(jnp.array([-1.0, 1.0, 1.0])))
+    cam = dr.Camera.look_at(jnp.array([2.0, 1.5, 2.5]), jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]),
+                            fov_y=40.0, width=W, height=H)
+    lights = (dr.AmbientLight(intensity=0.2), dr.PointLight(position=(3.0, 4.0, 3.0)))
+    settings = dr.RenderSettings(mode="hard", shading=shading, cull_backfaces=True,
+                                 capacity=4096)
+    direct = dr.render(dr.Scene(mesh, cam, lights, dr.Material(), mirror), settings)
+    moved = dr.render(dr.Scene(dr.transform_mesh(mesh, mirror), cam, lights, dr.Material()),
+                      settings)
+    assert float(jnp.linalg.det(mirror[:3, :3])) < 0
+    assert float(moved.alpha.sum()) > 0.2 * W * H
+    np.testing.assert_array_equal(direct.face, moved.face)
+    np.testing.assert_allclose(direct.rgb, moved.rgb, atol=1e-9)
+    np.testing.assert_allclose(direct.normal, moved.normal, atol=1e-9)
+
+
+def _big_scene(mesh, size):
+    cam = dr.Camera.look_at(jnp.array([2.0, 1.5, 2.5]), jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]),
+                            fov_y=40.0, width=size, height=size)
+    return dr.Scene(mesh, cam, (dr.AmbientLight(),), dr.Material())
+
+
+def test_huge_image_is_refused_before_allocating():
+    """8192x8192: the estimate (per-pixel buffers + planned slots) exceeds MEMORY_LIMIT."""
+    scene = _big_scene(dr.cube(), 8192)
+    with pytest.raises(ValueError, match=r"^render: image 8192x8192 needs an estimated "
+                                         r"\d+\.\d GiB \(12 faces, hard mode, float32, \d+ "
+                                         r"fragment slots\), over the limit of 8\.0 GiB"):
+        dr.render(scene)
+
+
+def test_int32_slot_overflow_is_a_clear_error():
+    """1024x1024, 5120 faces, soft σ = 1 (every triangle's box is the whole image): more slots
+    than int32 indices; planning used to go on to an OverflowError in the rasterizer."""
+    scene = _big_scene(dr.icosphere(4), 1024)
+    settings = dr.RenderSettings(mode="soft", sigma=1.0)
+    message = (r"^render: image 1024x1024 needs 2\.\d+e\+09 fragment slots \(5120 faces, soft "
+               r"mode, sigma=1\), more than the 2147483647 an int32 slot index can address")
+    with pytest.raises(ValueError, match=message):
+        dr.plan_capacity(scene, settings)
+    with pytest.raises(ValueError, match=message):
+        dr.render(scene, settings)
