@@ -25,6 +25,7 @@ from .clip import clip_near as clip_near
 from .fragments import Fragments as Fragments
 from .fragments import interpolate as interpolate
 from .io import load_image as load_image
+from .io import load_image_levels as load_image_levels
 from .io import load_mesh as load_mesh
 from .io import save_gif as save_gif
 from .io import save_image as save_image
@@ -63,7 +64,7 @@ __all__ = [
     "AmbientLight", "Camera", "DirectionalLight", "Fragments", "Material", "MatrixStack", "Mesh",
     "Node", "NodeTransform", "PointLight", "RenderOutput", "RenderSettings", "Scene", "bicycle",
     "clip_near", "cube", "default_object", "face_areas", "face_normals", "flatten", "icosphere",
-    "illuminate", "interpolate", "load_image", "load_mesh", "merge_meshes", "plan_capacity",
+    "illuminate", "interpolate", "load_image", "load_image_levels", "load_mesh", "merge_meshes", "plan_capacity",
     "project", "render", "sample_texture", "save_gif", "save_image", "save_mesh", "torus",
     "transform_mesh", "transforms", "vertex_normals", "world_matrices",
 ]

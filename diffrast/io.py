@@ -463,8 +463,16 @@ def load_image(path: PathLike) -> np.ndarray:
     8-bit images (PNG, JPEG, anything Pillow reads) are divided by 255; 16-bit PNGs keep all
     16 bits (divided by 65535). Grey images are expanded to RGB; an alpha channel (or a PNG
     transparency key) is kept as the fourth channel. Values are returned as stored (no
-    colour-space conversion).
+    colour-space conversion). `load_image_levels` gives the integers instead.
     """
+    pixels = load_image_levels(path)
+    return pixels.astype(np.float32) / np.float32(np.iinfo(pixels.dtype).max)
+
+
+def load_image_levels(path: PathLike) -> np.ndarray:
+    """`load_image` without the scaling: the stored integers, uint8 or uint16 (16-bit PNGs,
+    16-bit grey images) ``[H, W, 3|4]``. The dtype says how finely the image was quantised
+    (what `fitting.Target` uses for honest standard errors)."""
     path = _existing_file(path, "load_image")
     if _png_bit_depth(path) == 16:
         try:
@@ -484,7 +492,7 @@ def load_image(path: PathLike) -> np.ndarray:
     if pixels.shape[-1] in (1, 2):  # grey (+ alpha) → RGB (+ alpha)
         grey = pixels[..., :1]
         pixels = np.concatenate([grey, grey, grey, pixels[..., 1:]], axis=-1)
-    return pixels.astype(np.float32) / np.float32(scale)
+    return np.asarray(pixels, np.uint16 if scale == 65535.0 else np.uint8)
 
 
 def _image_to_uint8(image, what: str) -> np.ndarray:

@@ -25,6 +25,8 @@ import time
 import tomllib
 from pathlib import Path
 
+import numpy as np
+
 from diffrast import scene_file as sf
 from diffrast.cli import (
     PROG,
@@ -52,6 +54,8 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
                         "names such as light[1].position, material.ks, camera.eye")
     p.add_argument("--solver", choices=SOLVERS, default="lm", help="default: lm")
     p.add_argument("--steps", type=int_at_least(1), default=50, metavar="N", help="max steps (50)")
+    p.add_argument("--patience", type=int_at_least(1), default=10, metavar="N",
+                   help="stop after N steps without a relative improvement of 1e-5 (10)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
                    help="multi-start: K initial guesses, run together (1)")
@@ -99,7 +103,7 @@ def _load_target(path: str):
     import diffrast as dr
 
     try:
-        return dr.load_image(path)
+        return dr.load_image_levels(path)  # integers: the fit knows the quantisation
     except (OSError, ValueError) as e:
         raise UsageError(f"{path}: cannot read target image: {e}") from None
 
@@ -124,7 +128,7 @@ def _inputs(args):
             raise UsageError(f"{path}: target image is {w}x{h} but its camera ({source}) "
                              f"renders {cam.width}x{cam.height}; the sizes must match")
         targets.append(image)
-    return spec, cameras, targets
+    return spec, cameras, targets  # uint8 / uint16 arrays
 
 
 def _summary(result) -> str:
@@ -150,7 +154,7 @@ def run_fit(args: argparse.Namespace) -> int:
         return 2
     from .base import SceneBase, settings_from_spec
     from .fitter import fit
-    from .objective import Objective
+    from .objective import Objective, Target
     from .outputs import write_outputs
     from .space import ParamSpace
 
@@ -172,16 +176,19 @@ def run_fit(args: argparse.Namespace) -> int:
                                  sigma=args.sigma or spec.render.sigma,
                                  gamma=args.gamma or spec.render.gamma)
     settings = settings_from_spec(dataclasses.replace(spec, render=render))
-    objective = Objective.create(space, targets, settings, pyramid_levels=args.pyramid,
+    objective = Objective.create(space, [Target(t) for t in targets], settings,
+                                 pyramid_levels=args.pyramid,
                                  robust=args.robust)
     print(f"fitting {space.size} parameters ({', '.join(space.names)}) to "
           f"{len(targets)} target(s) with {args.solver}, {mode} mode")
     result = fit(objective, solver=args.solver, steps=args.steps, seed=args.seed,
+                 patience=args.patience,
                  starts=args.starts if args.starts > 1 else None,
                  learning_rate=args.learning_rate)
     out = Path(args.output)
     try:
-        write_outputs(out, result, spec, targets, cameras=cameras, target_files=args.target,
+        floats = [t.astype(np.float32) / np.iinfo(t.dtype).max for t in targets]
+        write_outputs(out, result, spec, floats, cameras=cameras, target_files=args.target,
                       extra={"seed": args.seed, "mode": mode,
                              "converged": result.converged,
                              "command_line": [PROG, *getattr(args, "argv", sys.argv[1:])],

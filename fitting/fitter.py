@@ -253,9 +253,16 @@ def _fit(objective, *, solver, steps, schedule, y0, starts, start_steps, spread,
         stage_ends.append(len(losses))
         if stopped in ("nan", "diverged", "interrupted"):
             break
+    if last is None and stopped == "interrupted":  # before the first step: y0 is the best
+        _, aux0 = evaluate(obj, y_init)
+        to_np = lambda aux: [np.asarray(jax.device_get(x)) for x in aux.rgb]  # noqa: E731
+        loss0 = float(aux0.loss)
+        return FitResult(objective=obj, solver=name, y0=y_init, y=np.asarray(y, np.float64),
+                         initial_loss=loss0, loss=loss0, losses=[], stage_ends=stage_ends,
+                         frames=[], renders=to_np(aux0), initial_renders=to_np(aux0), steps=0,
+                         stopped=stopped, result="interrupted before the first step",
+                         seconds=time.perf_counter() - start, start_losses=start_losses)
     if last is None:
-        if stopped == "interrupted":
-            raise KeyboardInterrupt
         if stopped == "nan":
             raise FloatingPointError("fit: the loss is not finite at the initial point (check "
                                      "the targets for NaN/inf and the scene's values)")

@@ -106,3 +106,37 @@ def test_missing_target_and_camera_files(files, tmp_path, capsys):
                      "--camera", str(tmp_path / "cam.toml"), "--free", "material", "-o",
                      str(tmp_path / "o")])
     assert code == 2 and "cam.toml" in capsys.readouterr().err
+
+
+def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, tmp_path):
+    # As a user would: `diffrast fit` in a subprocess, SIGINT once a few steps are done.
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "interrupted"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "diffrast", "fit", str(files / "initial.toml"), "--target",
+         str(files / "target.png"), "--free", "material", "--steps", "100000", "-o", str(out),
+         "--solver", "adam", "--patience", "100000"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        # The announcement comes right before the fit; then it compiles and steps. Either
+        # way Ctrl-C must end it cleanly with the best values so far (y0 before any step).
+        line = proc.stdout.readline()
+        assert line.startswith("fitting"), line
+        time.sleep(15)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, (stdout, stderr)
+    lines = [x for x in stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("diffrast: error: interrupted"), stderr
+    assert "Traceback" not in stderr
+    result = json.loads((out / "result.json").read_text())  # written: the best values so far
+    assert result["stopped"] == "interrupted" and not result["converged"]
+    assert result["final_loss"] <= result["initial_loss"]
