@@ -47,7 +47,8 @@ class Triangles(eqx.Module):
     each a 3-tuple of Float[T]; `weights[k][i]` (Float[T]) is the
     barycentric weight of original face vertex `i` in sub-triangle vertex `k`, `area2`
     Float[T] twice the signed window area (> 0 for counter-clockwise = front-facing),
-    `valid` Bool[T] (from the float area). The discrete coverage data of the hard z-buffer
+    `valid` Bool[T] (its orientation test is exact in hard mode, see `setup_triangles`).
+    The discrete coverage data of the hard z-buffer
     (no gradient, `diffrast._exact`): `xq`, `yq` 3-tuples of Int[T], the vertices snapped to
     1/256 px, and `code` Int[T], which packs the orientation used by the fill rule (`code & 3`
     is `sign + 1`: exact from the snapped vertices when all three are inside the guard band;
@@ -284,41 +285,34 @@ def covers(tris: Triangles, tri: Int[Array, " N"], row: Int[Array, " N"], col: I
     x, y = gather_corners(tris.x, tri), gather_corners(tris.y, tri)
     px, py = pixel_centres(row, col, height, dtype)
     e = edge_functions(x, y, px, py)
-    if not exact:
-        return _covers_float(x, y, tris.area2[tri], e), e
-    xq, yq = gather_corners(tris.xq, tri), gather_corners(tris.yq, tri)
-    code = tris.code[tri]
-    s = (code & 3) - 1
-    qx, qy = _exact.pixel_centre_fixed(row, col, height)
-    lx = [_exact.limbs(xq[k] - qx) for k in range(3)]
-    ly = [_exact.limbs(yq[k] - qy) for k in range(3)]
+
+    def sign(v):
+        return jnp.sign(v).astype(jnp.int32)
+
+    if exact:
+        xq, yq = gather_corners(tris.xq, tri), gather_corners(tris.yq, tri)
+        code = tris.code[tri]
+        s = (code & 3) - 1
+        qx, qy = _exact.pixel_centre_fixed(row, col, height)
+        lx = [_exact.limbs(xq[k] - qx) for k in range(3)]
+        ly = [_exact.limbs(yq[k] - qy) for k in range(3)]
+    else:
+        s = sign(tris.area2[tri])
     covered = None
     for i in range(3):
         a, b = (i + 1) % 3, (i + 2) % 3
-        exact = ((code >> (2 + i)) & 1) == 1
-        # E_i = X_a·Y_b − X_b·Y_a with X, Y relative to the pixel centre.
-        side = jnp.where(exact, _exact.det2_sign_limbs(lx[a], lx[b], ly[a], ly[b]),
-                         jnp.sign(e[i]).astype(jnp.int32)) * s
-        dx = jnp.where(exact, jnp.sign(xq[b] - xq[a]),
-                       jnp.sign(x[b] - x[a]).astype(jnp.int32)) * s
-        dy = jnp.where(exact, jnp.sign(yq[b] - yq[a]),
-                       jnp.sign(y[b] - y[a]).astype(jnp.int32)) * s
+        side, dx, dy = sign(e[i]), sign(x[b] - x[a]), sign(y[b] - y[a])
+        if exact:
+            on_grid = ((code >> (2 + i)) & 1) == 1
+            # E_i = X_a·Y_b − X_b·Y_a with X, Y relative to the pixel centre.
+            side = jnp.where(on_grid, _exact.det2_sign_limbs(lx[a], lx[b], ly[a], ly[b]), side)
+            dx = jnp.where(on_grid, jnp.sign(xq[b] - xq[a]), dx)
+            dy = jnp.where(on_grid, jnp.sign(yq[b] - yq[a]), dy)
+        # Oriented counter-clockwise (times s): a top edge runs towards −x, a left edge
+        # towards −y.
+        dx, dy, side = dx * s, dy * s, side * s
         owned = (dy < 0) | ((dy == 0) & (dx < 0))
         inside = (side > 0) | ((side == 0) & owned)
         covered = inside if covered is None else covered & inside
     return covered, e
 
-
-def _covers_float(x: tuple, y: tuple, area2: Float[Array, " N"], e: tuple) -> Bool[Array, " N"]:
-    """The top-left rule of `covers` on the float vertices and edge functions `e`."""
-    s = jnp.sign(area2)
-    covered = None
-    for i in range(3):
-        a, b = (i + 1) % 3, (i + 2) % 3
-        dx = (x[b] - x[a]) * s
-        dy = (y[b] - y[a]) * s
-        owned = (dy < 0) | ((dy == 0) & (dx < 0))
-        es = e[i] * s
-        inside = (es > 0) | ((es == 0) & owned)
-        covered = inside if covered is None else covered & inside
-    return covered
