@@ -85,3 +85,12 @@ def test_ctrl_c_stops_within_a_step_and_keeps_the_best_values(problem):
     assert signal.getsignal(signal.SIGINT) is before  # the handler is restored
     again = _fit(objective, space, loss_rtol=1e-12)
     assert again.converged  # a new fit starts with the request cleared
+
+
+def test_the_same_seed_gives_the_same_fit(problem):
+    space, objective, _ = problem
+    runs = [_fit(objective, space, steps=4, starts=3, start_steps=2, seed=seed, spread=0.2)
+            for seed in (7, 7, 8)]
+    np.testing.assert_array_equal(runs[0].y, runs[1].y)
+    np.testing.assert_array_equal(runs[0].start_losses, runs[1].start_losses)
+    assert not np.array_equal(runs[0].start_losses, runs[2].start_losses)
