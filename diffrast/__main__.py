@@ -3,10 +3,10 @@
 import sys
 
 try:
-    from diffrast.cli import main
+    from diffrast.cli import run
 except KeyboardInterrupt:  # Ctrl-C while JAX is still being imported
     print("diffrast: error: interrupted", file=sys.stderr)
     raise SystemExit(130) from None
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run()

@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from diffrast import _interrupt
 from diffrast import scene_file as sf
 
 PROG = "diffrast"
@@ -180,6 +181,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         return 2
     try:
         rgb, seconds = _render_spec(spec)
+        _interrupt.check()  # Ctrl-C during the compilation or the render: stop before writing
     except sf.SceneFileError as e:  # e.g. a mesh file that exists but cannot be read
         _error(f"{args.scene}: {e}")
         return 2
@@ -294,7 +296,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             _error("a command is required (render, fit, demo); see diffrast --help")
             return 2
         args.argv = argv  # recorded in result.json
-        return args.func(args)
+        with _interrupt.deferred():  # Ctrl-C never raises inside XLA (see diffrast._interrupt)
+            return args.func(args)
     except KeyboardInterrupt:
         if debug:
             raise
@@ -316,5 +319,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
+def run() -> None:
+    """The console entry point: `main()`, then exit. After Ctrl-C or SIGTERM (exit 130/143)
+    the interpreter's teardown is skipped (`os._exit`, after flushing): a second Ctrl-C can
+    interrupt XLA mid-compilation, and tearing down its state then can crash the process."""
+    code = main()
+    if code in (130, 143):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    raise SystemExit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run()

@@ -30,9 +30,11 @@ import trimesh.exchange.obj
 from jaxtyping import DTypeLike
 from PIL import Image
 
+from diffrast import _interrupt
 from diffrast.mesh import Mesh, merge_meshes
 
-__all__ = ["load_image", "load_mesh", "save_gif", "save_image", "save_mesh"]
+__all__ = ["load_image", "load_image_levels", "load_mesh", "save_gif", "save_image",
+           "save_mesh"]
 
 PathLike = str | os.PathLike
 
@@ -44,7 +46,9 @@ PathLike = str | os.PathLike
 def _atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
     """Yield a temporary path next to ``path`` (same suffix); on success it replaces ``path``.
 
-    The new file gets the mode of the file it replaces, or 0o644 for a new file.
+    The new file gets the mode of the file it replaces, or 0o644 for a new file. A Ctrl-C
+    that arrived while writing (deferred, see `diffrast._interrupt`) discards the new file
+    and raises `KeyboardInterrupt` instead of replacing ``path``.
     """
     path = pathlib.Path(path)
     if not path.parent.is_dir():
@@ -57,6 +61,7 @@ def _atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
         tmp = pathlib.Path(name)
         os.close(fd)
         yield tmp
+        _interrupt.check()
         mode = stat.S_IMODE(path.stat().st_mode) if path.exists() else 0o644
         os.chmod(tmp, mode)  # mkstemp creates 0600 files
         os.replace(tmp, path)

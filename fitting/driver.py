@@ -26,10 +26,8 @@ best point seen so far is returned. `SUCCESS` lists the stops that count as conv
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
-import signal
 import sys
 import threading
 import time
@@ -40,11 +38,16 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from diffrast import _interrupt
+
 from .objective import Objective, lsq_fn, scalar_fn
 from .solvers import is_least_squares
 
 __all__ = ["RunResult", "run", "run_batch", "function_for", "final_jacobian",
-           "compile_step", "compile_jacobian", "in_background", "SUCCESS", "interruptible"]
+           "compile_step", "compile_jacobian", "in_background", "SUCCESS", "interruptible",
+           "interrupted"]
+
+interruptible = _interrupt.deferred  # Ctrl-C between steps only (see diffrast._interrupt)
 
 SUCCESS = ("converged", "plateau")
 DIVERGED = 1e3
@@ -143,41 +146,9 @@ class RunResult:
     result: str = "successful"
 
 
-class _Interrupt:
-    """Set by the SIGINT handler of `interruptible`; read between solver steps."""
-
-    requested = False
-
-
-@contextlib.contextmanager
-def interruptible():
-    """While active (main thread only; elsewhere a no-op), a first Ctrl-C only asks the loop
-    to stop after the step in flight (`_Interrupt.requested`); a second one raises
-    `KeyboardInterrupt`. Never raising inside a compiled call or a compilation keeps XLA's
-    state intact (an exception there can crash the interpreter at exit)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        if _Interrupt.requested:
-            raise KeyboardInterrupt
-        _Interrupt.requested = True
-
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def interrupted() -> bool:
-    """Whether Ctrl-C asked the fit to stop (cleared by `clear_interrupt`)."""
-    return _Interrupt.requested
-
-
-def clear_interrupt() -> None:
-    _Interrupt.requested = False
+    """Whether Ctrl-C asked the fit to stop (`diffrast._interrupt`)."""
+    return _interrupt.requested()
 
 
 def _progress(total: int, desc: str, show: bool | None):

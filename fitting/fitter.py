@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from diffrast import _interrupt
+
 from . import driver
 from .objective import Objective, residual_fn
 from .solvers import is_least_squares, make_solver
@@ -181,7 +183,6 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
     stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
     the stage's first loss. `callback(step, y, loss, aux)` runs after every step.
     """
-    driver.clear_interrupt()
     with driver.interruptible():
         return _fit(objective, solver=solver, steps=steps, schedule=schedule, y0=y0,
                     starts=starts, start_steps=start_steps, spread=spread, seed=seed,
@@ -253,6 +254,8 @@ def _fit(objective, *, solver, steps, schedule, y0, starts, start_steps, spread,
         stage_ends.append(len(losses))
         if stopped in ("nan", "diverged", "interrupted"):
             break
+    if stopped == "interrupted":
+        _interrupt.clear()  # honoured: the caller may now write the results
     if last is None and stopped == "interrupted":  # before the first step: y0 is the best
         _, aux0 = evaluate(obj, y_init)
         to_np = lambda aux: [np.asarray(jax.device_get(x)) for x in aux.rgb]  # noqa: E731

@@ -387,3 +387,34 @@ def test_huge_size_is_refused_with_the_estimate(tmp_path, capsys):
     assert line.startswith(f"diffrast: error: {scene}: render: image 16384x16384 needs an "
                            f"estimated ") and "GiB" in line
     assert list(tmp_path.iterdir()) == [scene]
+
+
+COMPILE_SIGNAL_SCRIPT = """
+import os, signal, sys
+import jax
+import diffrast as dr
+from diffrast import cli
+render = dr.render
+import threading
+def interrupted_render(scene, settings):  # Ctrl-C arrives while XLA compiles (seconds)
+    threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+    out = render(scene, settings)
+    jax.block_until_ready(out.rgb)
+    return out
+dr.render = interrupted_render
+cli.run()
+"""
+
+
+def test_ctrl_c_during_compilation_exits_130_without_a_crash(tmp_path):
+    # A KeyboardInterrupt raised inside XLA used to end in a traceback and a segfault; the
+    # first Ctrl-C is now deferred to the next safe point (diffrast._interrupt).
+    out = tmp_path / "o.png"
+    env = dict(os.environ, PYTHONPATH=str(pathlib.Path(diffrast.__file__).parents[1]))
+    result = subprocess.run(
+        [sys.executable, "-c", COMPILE_SIGNAL_SCRIPT, "render", str(EXAMPLES / "default.toml"),
+         "-o", str(out), "--size", "64x64", "--mode", "soft"],
+        capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 130, (result.returncode, result.stderr)
+    assert one_line(result.stderr) == "diffrast: error: interrupted"
+    assert list(tmp_path.iterdir()) == []

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import fitting as ft
+from diffrast import _interrupt
 from fitting import driver
 from helpers import light_problem
 
@@ -76,13 +77,16 @@ def test_ctrl_c_stops_within_a_step_and_keeps_the_best_values(problem):
             if main:  # the real signal, through the fit's SIGINT handler
                 os.kill(os.getpid(), signal.SIGINT)
             else:  # what that handler does, where signals cannot be handled
-                driver._Interrupt.requested = True
+                _interrupt.request()
 
     result = _fit(objective, space, callback=interrupt)
     assert result.stopped == "interrupted" and not result.converged
     assert result.steps == 2 and len(result.losses) == 2
     assert result.loss <= min(result.losses)
     assert signal.getsignal(signal.SIGINT) is before  # the handler is restored
+    if not main:
+        _interrupt.clear()  # (the handler's block clears it on exit)
+    assert not driver.interrupted()
     again = _fit(objective, space, loss_rtol=1e-12)
     assert again.converged  # a new fit starts with the request cleared
 
