@@ -64,7 +64,7 @@ __all__ = [
     "AmbientLight", "Camera", "DirectionalLight", "Fragments", "Material", "MatrixStack", "Mesh",
     "Node", "NodeTransform", "PointLight", "RenderOutput", "RenderSettings", "Scene", "bicycle",
     "clip_near", "cube", "default_object", "face_areas", "face_normals", "flatten", "icosphere",
-    "illuminate", "interpolate", "load_image", "load_image_levels", "load_mesh", "merge_meshes", "plan_capacity",
-    "project", "render", "sample_texture", "save_gif", "save_image", "save_mesh", "torus",
+    "illuminate", "interpolate", "load_image", "load_image_levels", "load_mesh", "merge_meshes",
+    "plan_capacity", "project", "render", "sample_texture", "save_gif", "save_image", "save_mesh", "torus",
     "transform_mesh", "transforms", "vertex_normals", "world_matrices",
 ]

@@ -24,7 +24,8 @@ uniformly random phase `u` (`q_i = saw(x_i + u)`) gives the exact covariance
 `Cov(q_i, q_j) = R(x_i − x_j)` with `R(Δ) = Σ_{k≥1} cos(2πkΔ) / (2π²k²)` (`R(0) = 1/12`).
 Its effect on the estimate `δy ≈ −A q`, `A = (JᵀJ)⁻¹Jᵀ`, is then
 
-    cov_q = Σ_k 1/(2π²k²) · (A c_k c_kᵀ Aᵀ + A s_k s_kᵀ Aᵀ),   c_k = a ⊙ cos(2πk x), s_k = a ⊙ sin(2πk x)
+    cov_q = Σ_k 1/(2π²k²) · (A c_k c_kᵀ Aᵀ + A s_k s_kᵀ Aᵀ),
+    c_k = a ⊙ cos(2πk x),   s_k = a ⊙ sin(2πk x)
 
 (`a` the residual change per level, 64 terms), and the independent part keeps only the
 variance left after the rounding's own `a²/12`: `cov_y = max(s² − ⟨a²⟩/12, 0)·(JᵀJ)⁻¹ +
