@@ -14,7 +14,7 @@ import contextlib
 import signal
 import threading
 
-_STATE = {"depth": 0, "requested": False}
+_STATE = {"depth": 0, "requested": False, "shielded": 0}
 
 
 def _handler(signum, frame):
@@ -60,6 +60,18 @@ def clear() -> None:
 
 
 def check() -> None:
-    """A safe point: raise `KeyboardInterrupt` if Ctrl-C asked to stop."""
-    if _STATE["requested"]:
+    """A safe point: raise `KeyboardInterrupt` if Ctrl-C asked to stop (not while
+    `shielded`)."""
+    if _STATE["requested"] and not _STATE["shielded"]:
         raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def shielded():
+    """Safe points do not raise in this block (e.g. while a fit's results are written: they
+    are what the user keeps); the request stays pending for the caller to see."""
+    _STATE["shielded"] += 1
+    try:
+        yield
+    finally:
+        _STATE["shielded"] -= 1

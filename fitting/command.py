@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from diffrast import _interrupt
 from diffrast import scene_file as sf
 from diffrast.cli import (
     PROG,
@@ -188,12 +189,14 @@ def run_fit(args: argparse.Namespace) -> int:
     out = Path(args.output)
     try:
         floats = [t.astype(np.float32) / np.iinfo(t.dtype).max for t in targets]
-        write_outputs(out, result, spec, floats, cameras=cameras, target_files=args.target,
-                      extra={"seed": args.seed, "mode": mode,
-                             "converged": result.converged,
-                             "command_line": [PROG, *getattr(args, "argv", sys.argv[1:])],
-                             "versions": _versions(),
-                             "command_wall_time_s": time.perf_counter() - start})
+        with _interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
+            write_outputs(out, result, spec, floats, cameras=cameras,
+                          target_files=args.target,
+                          extra={"seed": args.seed, "mode": mode,
+                                 "converged": result.converged,
+                                 "command_line": [PROG, *getattr(args, "argv", sys.argv[1:])],
+                                 "versions": _versions(),
+                                 "command_wall_time_s": time.perf_counter() - start})
     except OSError as e:
         _error(f"cannot write to {out}: {e.strerror or e}")
         return 1
@@ -211,12 +214,12 @@ EXIT_INTERRUPTED = 130
 def _fit_exit_code(result) -> int:
     """0 for a converged fit; 130 after Ctrl-C (best values so far written); 3 when it did
     not converge (step budget spent, non-finite or diverging loss), with a one-line note."""
+    if result.stopped == "interrupted" or _interrupt.requested():  # also while writing
+        _error(f"interrupted after {result.steps} steps: wrote the best values so far "
+               f"(result.json: \"stopped\": \"{result.stopped}\")")
+        return EXIT_INTERRUPTED
     if result.converged:
         return 0
-    if result.stopped == "interrupted":
-        _error(f"interrupted after {result.steps} steps: wrote the best values so far "
-               f"(result.json: \"stopped\": \"interrupted\")")
-        return EXIT_INTERRUPTED
     reason = {"max_steps": "it used all --steps", "nan": "the loss became non-finite",
               "diverged": "the loss diverged"}.get(result.stopped, result.stopped)
     _error(f"the fit did not converge ({reason}); the best values so far are written, "

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import diffrast as dr
+from diffrast import _interrupt
 from diffrast import scene_file as sf
 
 from .base import SceneBase, settings_from_spec
@@ -125,11 +126,12 @@ def run_demo(folder="diffrast-demo", *, size: int = SIZE, steps: int = 30,
                  progress=progress)
     table, summary = format_table(result, y_true)
     folder = Path(folder)
-    paths = write_outputs(folder, result, initial, target, target_files=["target.png"],
-                          extra={"demo": {"true_scene": true.to_dict(), "errors": summary,
-                                          "true_values": result.values(y_true)}})
-    dr.save_image(folder / "target.png", np.clip(target[0], 0, 1))
-    sf.dump_scene_file(initial, folder / "initial.toml")
+    with _interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
+        paths = write_outputs(folder, result, initial, target, target_files=["target.png"],
+                              extra={"demo": {"true_scene": true.to_dict(), "errors": summary,
+                                              "true_values": result.values(y_true)}})
+        dr.save_image(folder / "target.png", np.clip(target[0], 0, 1))
+        sf.dump_scene_file(initial, folder / "initial.toml")
     paths["target"] = folder / "target.png"
     paths["initial_scene"] = folder / "initial.toml"
     return result, table, paths

@@ -14,13 +14,18 @@
   `loss.png` (loss curve), `progress.gif` (renders of view 0 during the fit),
   `fitted_view{k}.png` and `initial_view{k}.png`.
 
-All writers are atomic (`diffrast.save_image`, `save_gif`, `dump_scene_file`).
+All writers are atomic (`diffrast.save_image`, `save_gif`, `dump_scene_file`), and the set
+is too: it is staged in a hidden folder and moved into place with `result.json` last (see
+`write_outputs`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
+import tempfile
 from collections import OrderedDict
 from pathlib import Path
 
@@ -82,6 +87,9 @@ def write_json(path: Path, data) -> None:
     _atomic_write(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
+_STAGING = ".partial-"
+
+
 def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
                   cameras=None, target_files=None, extra: dict | None = None) -> dict:
     """Write the output folder (see the module docstring); returns `{what: path}`.
@@ -89,9 +97,33 @@ def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
     `spec` is the initial scene (its non-free values are kept), `targets` the target
     images (`[H W 3|4]`, one per view), `cameras` the views' initial `CameraSpec`s (default:
     `spec.camera`), `target_files` their file names (for the record), `extra` more JSON keys.
+
+    Nothing is lost if the process dies while writing: every file is first written into a
+    hidden staging folder inside `folder` (`.partial-*`, removed on any exception and, if a
+    kill left one behind, by the next call), then moved into place with `result.json` last,
+    so `folder` holds either the previous complete set or the new one with its `result.json`
+    (a kill within the few renames can leave new files beside the previous `result.json`).
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    for stale in folder.glob(_STAGING + "*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    staging = Path(tempfile.mkdtemp(dir=folder, prefix=_STAGING))
+    try:
+        staged = _write_all(staging, folder, result, spec, targets, cameras=cameras,
+                            target_files=target_files, extra=extra)
+        paths = {}
+        for what, p in sorted(staged.items(), key=lambda item: item[0] == "result"):
+            paths[what] = folder / p.name
+            os.replace(p, paths[what])
+        return paths
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec, targets, *,
+               cameras, target_files, extra) -> dict:
+    """`write_outputs`' files, written into `folder`; references point into `final`."""
     space = result.space
     cameras = list(cameras) if cameras is not None else [spec.camera]
     paths = {}
@@ -100,7 +132,7 @@ def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
     if mesh is not None:
         mesh_path = folder / "fitted_mesh.ply"
         dr.save_mesh(mesh, mesh_path)
-        fitted = sf.SceneSpec(mesh=sf.MeshSpec(path=str(mesh_path.resolve())),
+        fitted = sf.SceneSpec(mesh=sf.MeshSpec(path=str((final / mesh_path.name).resolve())),
                               transform=fitted.transform, camera=fitted.camera,
                               lights=fitted.lights, material=fitted.material,
                               render=fitted.render)

@@ -120,8 +120,8 @@ def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, 
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         [sys.executable, "-m", "diffrast", "fit", str(files / "initial.toml"), "--target",
-         str(files / "target.png"), "--free", "material", "--steps", "100000", "-o", str(out),
-         "--solver", "adam", "--patience", "100000"],
+         str(files / "target.png"), "--free", "material", "--steps", "100000000", "-o", str(out),
+         "--solver", "adam", "--patience", "100000000"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         # The announcement comes right before the fit; then it compiles and steps. Either
@@ -140,3 +140,36 @@ def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, 
     result = json.loads((out / "result.json").read_text())  # written: the best values so far
     assert result["stopped"] == "interrupted" and not result["converged"]
     assert result["final_loss"] <= result["initial_loss"]
+
+
+KILL_SCRIPT = """
+import os, signal, sys
+import fitting.outputs as outputs
+def killed(*args, **kwargs):  # SIGKILL in the middle of writing the output folder
+    os.kill(os.getpid(), signal.SIGKILL)
+outputs.dr.save_gif = killed
+from diffrast import cli
+cli.run()
+"""
+
+
+def test_a_fit_killed_while_writing_leaves_no_partial_outputs(files, tmp_path, capsys):
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "killed"
+    args = ["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+            "--free", "material", "--steps", "8", "-o", str(out)]
+    result = subprocess.run([sys.executable, "-c", KILL_SCRIPT, *args], capture_output=True,
+                            text=True, timeout=300, env=dict(os.environ))
+    assert result.returncode == -9, result.stderr
+    # The PNGs and fitted.toml were written before the kill, into the staging folder only.
+    visible = [p.name for p in out.iterdir() if not p.name.startswith(".partial-")]
+    assert visible == []
+    assert len(list(out.iterdir())) == 1
+    # The next fit into the same folder cleans the stale staging folder up.
+    assert cli.main(args) in (0, 3)
+    names = sorted(p.name for p in out.iterdir())
+    assert "result.json" in names and not any(n.startswith(".") for n in names), names
+    capsys.readouterr()
