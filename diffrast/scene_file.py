@@ -877,12 +877,15 @@ def scene_to_toml(spec: SceneSpec, relative_to: str | os.PathLike | None = None)
 
 
 def dump_scene_file(
-    spec_or_dict: SceneSpec | Mapping[str, Any], path: str | os.PathLike
+    spec_or_dict: SceneSpec | Mapping[str, Any], path: str | os.PathLike, *,
+    relative_to: str | os.PathLike | None = None,
 ) -> SceneSpec:
     """Validate and write a scene as TOML, atomically (temporary file + rename).
 
     A dict is validated first, with a relative ``mesh.path`` taken relative to the destination
-    file's folder. ``mesh.path`` is written relative to that folder. Returns the spec written.
+    file's folder. ``mesh.path`` is written relative to that folder, or to ``relative_to``
+    (the folder the file will be moved to, when it is written into a staging folder first).
+    Returns the spec written.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -890,7 +893,7 @@ def dump_scene_file(
         spec = spec_or_dict
     else:
         spec = parse_scene(spec_or_dict, folder)
-    text = scene_to_toml(spec, relative_to=folder)
+    text = scene_to_toml(spec, relative_to=folder if relative_to is None else Path(relative_to))
     folder.mkdir(parents=True, exist_ok=True)
     from .io import _atomic_write  # the project's one atomic writer (imports JAX: lazily)
 

@@ -139,7 +139,7 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec,
         paths["mesh"] = mesh_path
     if space.hook is None:
         paths["scene"] = folder / "fitted.toml"
-        sf.dump_scene_file(fitted, paths["scene"])
+        sf.dump_scene_file(fitted, paths["scene"], relative_to=final)
     for k, (init, fit) in enumerate(zip(result.initial_renders, result.renders)):
         for tag, img in (("initial", init), ("fitted", fit)):
             p = folder / f"{tag}_view{k}.png"
