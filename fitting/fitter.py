@@ -256,13 +256,14 @@ def _fit(objective, *, solver, steps, schedule, y0, starts, start_steps, spread,
             break
     if stopped == "interrupted":
         _interrupt.clear()  # honoured: the caller may now write the results
-    if last is None and stopped == "interrupted":  # before the first step: y0 is the best
-        _, aux0 = evaluate(obj, y_init)
+    if last is None and stopped == "interrupted":  # before the first step: y is the best
+        _, aux_y = evaluate(obj, y)  # y0, or the best multi-start point
+        _, aux0 = evaluate(obj, y_init) if ys is not None else (None, aux_y)
         to_np = lambda aux: [np.asarray(jax.device_get(x)) for x in aux.rgb]  # noqa: E731
-        loss0 = float(aux0.loss)
         return FitResult(objective=obj, solver=name, y0=y_init, y=np.asarray(y, np.float64),
-                         initial_loss=loss0, loss=loss0, losses=[], stage_ends=stage_ends,
-                         frames=[], renders=to_np(aux0), initial_renders=to_np(aux0), steps=0,
+                         initial_loss=float(aux0.loss), loss=float(aux_y.loss), losses=[],
+                         stage_ends=stage_ends, frames=[], renders=to_np(aux_y),
+                         initial_renders=to_np(aux0), steps=0,
                          stopped=stopped, result="interrupted before the first step",
                          seconds=time.perf_counter() - start, start_losses=start_losses)
     if last is None:

@@ -98,3 +98,14 @@ def test_the_same_seed_gives_the_same_fit(problem):
     np.testing.assert_array_equal(runs[0].y, runs[1].y)
     np.testing.assert_array_equal(runs[0].start_losses, runs[1].start_losses)
     assert not np.array_equal(runs[0].start_losses, runs[2].start_losses)
+
+
+def test_ctrl_c_before_the_first_step_returns_the_start_as_the_best_values(problem):
+    space, objective, _ = problem
+    with _interrupt.deferred():
+        _interrupt.request()  # e.g. pressed while the step compiled
+        result = _fit(objective, space)
+        assert not _interrupt.requested()  # honoured by the fit, so the caller can write
+    assert result.stopped == "interrupted" and result.steps == 0 and not result.converged
+    np.testing.assert_array_equal(result.y, np.zeros(space.size))
+    assert result.loss == result.initial_loss and result.losses == []
