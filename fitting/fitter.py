@@ -169,6 +169,7 @@ def _schedule(schedule, objective: Objective, steps: int) -> list[tuple[float, f
     return stages
 
 
+@driver.interruptible()  # Ctrl-C stops between steps (a context manager used as decorator)
 def fit(objective: Objective, *, solver="lm", steps: int = 50,
         schedule: Sequence | None = None, y0=None, starts=None, start_steps: int = 10,
         spread=0.1, seed: int = 0, patience: int = 10, min_improvement: float = 1e-5,
@@ -183,18 +184,6 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
     stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
     the stage's first loss. `callback(step, y, loss, aux)` runs after every step.
     """
-    with driver.interruptible():
-        return _fit(objective, solver=solver, steps=steps, schedule=schedule, y0=y0,
-                    starts=starts, start_steps=start_steps, spread=spread, seed=seed,
-                    patience=patience, min_improvement=min_improvement, loss_rtol=loss_rtol,
-                    frame_every=frame_every, progress=progress, uncertainty=uncertainty,
-                    rtol=rtol, atol=atol, learning_rate=learning_rate, margin=margin,
-                    callback=callback)
-
-
-def _fit(objective, *, solver, steps, schedule, y0, starts, start_steps, spread, seed,
-         patience, min_improvement, loss_rtol, frame_every, progress, uncertainty, rtol, atol,
-         learning_rate, margin, callback) -> FitResult:
     start = time.perf_counter()
     name, solver_obj = _solver(solver, rtol, atol, learning_rate)
     space = objective.space
