@@ -18,8 +18,13 @@ Conventions (docs/DESIGN.md): right-handed world, column vectors, camera looks d
 [−1, 1], glViewport with pixel centres at +0.5, images returned top row first.
 """
 
+from . import _interrupt as interrupt
 from . import transforms as transforms
+from .camera import AbstractCamera as AbstractCamera
 from .camera import Camera as Camera
+from .camera import OpenCVCamera as OpenCVCamera
+from .camera import OrthographicCamera as OrthographicCamera
+from .camera import PerspectiveCamera as PerspectiveCamera
 from .camera import project as project
 from .clip import clip_near as clip_near
 from .fragments import Fragments as Fragments
@@ -61,10 +66,10 @@ from .shading import sample_texture as sample_texture
 __version__ = "0.1.0"
 
 __all__ = [
-    "AmbientLight", "Camera", "DirectionalLight", "Fragments", "Material", "MatrixStack", "Mesh",
-    "Node", "NodeTransform", "PointLight", "RenderOutput", "RenderSettings", "Scene", "bicycle",
+    "AbstractCamera", "AmbientLight", "Camera", "DirectionalLight", "Fragments", "Material", "MatrixStack", "Mesh",
+    "Node", "NodeTransform", "OpenCVCamera", "OrthographicCamera", "PerspectiveCamera", "PointLight", "RenderOutput", "RenderSettings", "Scene", "bicycle",
     "clip_near", "cube", "default_object", "face_areas", "face_normals", "flatten", "icosphere",
-    "illuminate", "interpolate", "load_image", "load_image_levels", "load_mesh", "merge_meshes",
+    "illuminate", "interpolate", "interrupt", "load_image", "load_image_levels", "load_mesh", "merge_meshes",
     "plan_capacity", "project", "render", "sample_texture", "save_gif", "save_image", "save_mesh", "torus",
     "transform_mesh", "transforms", "vertex_normals", "world_matrices",
 ]

@@ -1,4 +1,5 @@
-"""``python -m diffrast``: the same command line as the ``diffrast`` console script."""
+"""``python -m diffrast``: the renderer's command line (``render``; the ``diffrast`` console
+script and ``python -m fitting.app`` add ``fit`` and ``demo``)."""
 
 import sys
 

@@ -40,7 +40,76 @@ def _check_near_far(near, far):
         raise ValueError(f"Camera far must be > near; got near={n}, far={f}")
 
 
-class Camera(eqx.Module):
+class AbstractCamera(eqx.Module):
+    """What the renderer needs of a camera: `view` (world → eye, `[4 4]`), `projection`
+    (eye → clip, `[4 4]`), `near`, `far` (the clip planes' distances, which also normalise depth
+    in soft blending), `width`, `height` (the image size in pixels, static) and `eye` (the
+    centre of projection in world space, `[3]`).
+
+    `Camera` stores the two matrices; `PerspectiveCamera`, `OrthographicCamera` and
+    `OpenCVCamera` store the parameters users fit (eye, target, field of view, focal length…)
+    as array leaves and compute the matrices from them, so a fit can free any of them with
+    `eqx.tree_at`-style selectors and get exact gradients.
+    """
+
+    view: eqx.AbstractVar[Float[Array, "4 4"]]
+    projection: eqx.AbstractVar[Float[Array, "4 4"]]
+    near: eqx.AbstractVar[Float[Array, ""]]
+    far: eqx.AbstractVar[Float[Array, ""]]
+    eye: eqx.AbstractVar[Float[Array, "3"]]
+    width: eqx.AbstractVar[int]
+    height: eqx.AbstractVar[int]
+
+    def to_opencv(self):
+        """`(K, R, t)` of this (perspective) camera in OpenCV's conventions."""
+        p, w, h = self.projection, self.width, self.height
+        fx = p[0, 0] * w / 2
+        s = -p[0, 1] * w / 2
+        cx = ((1 - p[0, 2]) * w - 1) / 2
+        fy = p[1, 1] * h / 2
+        cy = ((1 + p[1, 2]) * h - 1) / 2
+        one, zero = jnp.ones_like(fx), jnp.zeros_like(fx)
+        K = jnp.stack([jnp.stack([fx, s, cx]), jnp.stack([zero, fy, cy]),
+                       jnp.stack([zero, zero, one])])
+        flip = _flip(p.dtype)
+        R = flip @ self.view[:3, :3]
+        t = flip @ self.view[:3, 3]
+        return K, R, t
+
+
+def _flip(dtype) -> Float[Array, "3 3"]:
+    """OpenCV's camera frame (x right, y down, z forward) ↔ OpenGL's eye frame."""
+    return jnp.diag(jnp.array([1.0, -1.0, -1.0], dtype))
+
+
+def _opencv_view(R: Float[Array, "3 3"], t: Float[Array, "3"]) -> Float[Array, "4 4"]:
+    flip = _flip(R.dtype)
+    return jnp.eye(4, dtype=R.dtype).at[:3, :3].set(flip @ R).at[:3, 3].set(flip @ t)
+
+
+def _opencv_projection(fx, fy, cx, cy, s, near, far, width: int, height: int):
+    """The OpenGL projection of intrinsics `fx, fy, cx, cy, s` (pixel centres at integers):
+    a point at OpenCV pixel `(u, v)` lands at image coordinates `(u + 0.5, v + 0.5)`."""
+    zero = jnp.zeros((), fx.dtype)
+    n, f = near, far
+    return jnp.stack([
+        jnp.stack([2 * fx / width, -2 * s / width, 1 - (2 * cx + 1) / width, zero]),
+        jnp.stack([zero, 2 * fy / height, (2 * cy + 1) / height - 1, zero]),
+        jnp.stack([zero, zero, -(f + n) / (f - n), -2 * f * n / (f - n)]),
+        jnp.stack([zero, zero, -jnp.ones((), fx.dtype), zero]),
+    ])
+
+
+def _check_fov(fov_y) -> None:
+    try:
+        fv = float(fov_y)
+    except TypeError:  # traced
+        return
+    if not 0 < fv < 180:
+        raise ValueError(f"Camera fov_y must be in (0, 180) degrees; got {fv}")
+
+
+class Camera(AbstractCamera):
     """A pinhole (perspective) or orthographic camera.
 
     **Fields:** `view` Float[4 4] world → eye, `projection` Float[4 4] eye → clip,
@@ -79,12 +148,7 @@ class Camera(eqx.Module):
         """
         _check_size(width, height)
         _check_near_far(near, far)
-        try:
-            fv = float(fov_y)
-            if not 0 < fv < 180:
-                raise ValueError(f"Camera fov_y must be in (0, 180) degrees; got {fv}")
-        except TypeError:
-            pass
+        _check_fov(fov_y)
         eye, target, up = as_float(eye), as_float(target), as_float(up)
         fov = as_float(fov_y, eye.dtype) * (math.pi / 180)
         view = tf.look_at(eye, target, up)
@@ -119,19 +183,10 @@ class Camera(eqx.Module):
         if K.shape != (3, 3) or R.shape != (3, 3) or t.shape != (3,):
             raise ValueError(f"Camera.from_opencv expects K [3,3], R [3,3], t [3]; got "
                              f"{K.shape}, {R.shape}, {t.shape}")
-        flip = jnp.diag(jnp.array([1.0, -1.0, -1.0], K.dtype))
-        view = jnp.eye(4, dtype=K.dtype)
-        view = view.at[:3, :3].set(flip @ R).at[:3, 3].set(flip @ t)
         n, f = as_float(near, K.dtype), as_float(far, K.dtype)
-        fx, s, cx = K[0, 0], K[0, 1], K[0, 2]
-        fy, cy = K[1, 1], K[1, 2]
-        zero = jnp.zeros((), K.dtype)
-        proj = jnp.stack([
-            jnp.stack([2 * fx / width, -2 * s / width, 1 - (2 * cx + 1) / width, zero]),
-            jnp.stack([zero, 2 * fy / height, (2 * cy + 1) / height - 1, zero]),
-            jnp.stack([zero, zero, -(f + n) / (f - n), -2 * f * n / (f - n)]),
-            jnp.stack([zero, zero, -jnp.ones((), K.dtype), zero]),
-        ])
+        proj = _opencv_projection(K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], n, f, width,
+                                  height)
+        view = _opencv_view(R, t)
         return cls(view, proj, near, far, width, height)
 
     @classmethod
@@ -152,22 +207,6 @@ class Camera(eqx.Module):
         return cls(tf.invert_affine(pose), proj, near, far, width, height)
 
     # ---------------------------------------------------------------- derived values
-    def to_opencv(self):
-        """`(K, R, t)` of this (perspective) camera in OpenCV's conventions."""
-        p, w, h = self.projection, self.width, self.height
-        fx = p[0, 0] * w / 2
-        s = -p[0, 1] * w / 2
-        cx = ((1 - p[0, 2]) * w - 1) / 2
-        fy = p[1, 1] * h / 2
-        cy = ((1 + p[1, 2]) * h - 1) / 2
-        one, zero = jnp.ones_like(fx), jnp.zeros_like(fx)
-        K = jnp.stack([jnp.stack([fx, s, cx]), jnp.stack([zero, fy, cy]),
-                       jnp.stack([zero, zero, one])])
-        flip = jnp.diag(jnp.array([1.0, -1.0, -1.0], p.dtype))
-        R = flip @ self.view[:3, :3]
-        t = flip @ self.view[:3, 3]
-        return K, R, t
-
     @property
     def eye(self) -> Float[Array, "3"]:
         """World-space centre of projection (the view matrix's inverse applied to the origin)."""
@@ -176,7 +215,174 @@ class Camera(eqx.Module):
         return h[:3] / h[3]
 
 
-def project(camera: Camera, points: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
+
+def _field(x, dtype, shape, cls: str, name: str) -> Array:
+    x = as_float(x, dtype)
+    if x.shape != shape:
+        raise ValueError(f"{cls}({name}=...) must have shape {shape}; got {x.shape}")
+    return x
+
+
+class PerspectiveCamera(AbstractCamera):
+    """A look-at perspective camera (gluLookAt + gluPerspective) kept as its parameters.
+
+    **Arguments:**
+
+    - `eye`, `target`, `up`: `[3]` world positions / direction; the camera sits at `eye`,
+      looks at `target`, with `up` projected to the image's +y.
+    - `fov_y`: `[]` the full vertical field of view in **degrees**, in (0, 180).
+    - `near`, `far`: `[]` clip-plane distances, `0 < near < far`.
+    - `width`, `height`: the image size in pixels (static).
+
+    `view` and `projection` are computed from these array leaves, so each one can be fitted.
+    """
+
+    eye: Float[Array, "3"]
+    target: Float[Array, "3"]
+    up: Float[Array, "3"]
+    fov_y: Float[Array, ""]
+    near: Float[Array, ""]
+    far: Float[Array, ""]
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    def __init__(self, eye, target, up=(0.0, 1.0, 0.0), *, fov_y=45.0, near=0.1, far=100.0,
+                 width: int = 256, height: int = 256):
+        _check_size(width, height)
+        _check_near_far(near, far)
+        _check_fov(fov_y)
+        eye = as_float(eye)
+        name = type(self).__name__
+        self.eye = _field(eye, eye.dtype, (3,), name, "eye")
+        self.target = _field(target, eye.dtype, (3,), name, "target")
+        self.up = _field(up, eye.dtype, (3,), name, "up")
+        self.fov_y = _field(fov_y, eye.dtype, (), name, "fov_y")
+        self.near = _field(near, eye.dtype, (), name, "near")
+        self.far = _field(far, eye.dtype, (), name, "far")
+        self.width, self.height = width, height
+        tf.look_at(self.eye, self.target, self.up)  # validates eye != target, up ∦ view
+
+    @property
+    def view(self) -> Float[Array, "4 4"]:
+        return tf.look_at(self.eye, self.target, self.up)
+
+    @property
+    def projection(self) -> Float[Array, "4 4"]:
+        fov = self.fov_y * (math.pi / 180)
+        return tf.perspective(fov, self.width / self.height, self.near, self.far)
+
+
+class OrthographicCamera(AbstractCamera):
+    """A look-at orthographic camera (glOrtho) whose image height spans `height_world` world
+    units, kept as its parameters.
+
+    **Arguments:**
+
+    - `eye`, `target`, `up`: `[3]`, as for `PerspectiveCamera`.
+    - `height_world`: `[]` world units spanned by the image height (> 0).
+    - `near`, `far`: `[]` clip-plane distances along the view direction.
+    - `width`, `height`: the image size in pixels (static).
+    """
+
+    eye: Float[Array, "3"]
+    target: Float[Array, "3"]
+    up: Float[Array, "3"]
+    height_world: Float[Array, ""]
+    near: Float[Array, ""]
+    far: Float[Array, ""]
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    def __init__(self, eye, target, up=(0.0, 1.0, 0.0), *, height_world=2.0, near=0.1,
+                 far=100.0, width: int = 256, height: int = 256):
+        _check_size(width, height)
+        _check_near_far(near, far)
+        eye = as_float(eye)
+        name = type(self).__name__
+        self.eye = _field(eye, eye.dtype, (3,), name, "eye")
+        self.target = _field(target, eye.dtype, (3,), name, "target")
+        self.up = _field(up, eye.dtype, (3,), name, "up")
+        self.height_world = _field(height_world, eye.dtype, (), name, "height_world")
+        self.near = _field(near, eye.dtype, (), name, "near")
+        self.far = _field(far, eye.dtype, (), name, "far")
+        self.width, self.height = width, height
+        tf.look_at(self.eye, self.target, self.up)
+
+    @property
+    def view(self) -> Float[Array, "4 4"]:
+        return tf.look_at(self.eye, self.target, self.up)
+
+    @property
+    def projection(self) -> Float[Array, "4 4"]:
+        h = self.height_world / 2
+        w = h * (self.width / self.height)
+        return tf.ortho(-w, w, -h, h, self.near, self.far)
+
+
+class OpenCVCamera(AbstractCamera):
+    """A pinhole camera in OpenCV's form, kept as intrinsics and extrinsics.
+
+    **Arguments:**
+
+    - `K`: `[3 3]` intrinsics `[[fx, s, cx], [0, fy, cy], [0, 0, 1]]` (pixels, pixel centres at
+      integers); stored as `focal = (fx, fy)`, `principal = (cx, cy)` and `skew = s`.
+    - `R`, `t`: `[3 3]`, `[3]` extrinsics, `x_cam = R @ x_world + t` in OpenCV's camera frame
+      (x right, y down, z forward); stored as the rigid `world_to_camera` `[4 4]`.
+    - `width`, `height`: the image size in pixels (static); `near`, `far` the clip planes.
+
+    Same matrices as `Camera.from_opencv`; the focal length, principal point and pose are
+    array leaves that a fit can free (the pose on SE(3)).
+    """
+
+    focal: Float[Array, "2"]
+    principal: Float[Array, "2"]
+    skew: Float[Array, ""]
+    world_to_camera: Float[Array, "4 4"]
+    near: Float[Array, ""]
+    far: Float[Array, ""]
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    def __init__(self, K, R, t, *, width: int, height: int, near=0.1, far=100.0):
+        _check_size(width, height)
+        _check_near_far(near, far)
+        K = as_float(K)
+        name = type(self).__name__
+        K = _field(K, K.dtype, (3, 3), name, "K")
+        R = _field(R, K.dtype, (3, 3), name, "R")
+        t = _field(t, K.dtype, (3,), name, "t")
+        self.focal = jnp.stack([K[0, 0], K[1, 1]])
+        self.principal = jnp.stack([K[0, 2], K[1, 2]])
+        self.skew = K[0, 1]
+        self.world_to_camera = jnp.eye(4, dtype=K.dtype).at[:3, :3].set(R).at[:3, 3].set(t)
+        self.near = _field(near, K.dtype, (), name, "near")
+        self.far = _field(far, K.dtype, (), name, "far")
+        self.width, self.height = width, height
+
+    @property
+    def K(self) -> Float[Array, "3 3"]:
+        (fx, fy), (cx, cy), s = self.focal, self.principal, self.skew
+        zero, one = jnp.zeros_like(fx), jnp.ones_like(fx)
+        return jnp.stack([jnp.stack([fx, s, cx]), jnp.stack([zero, fy, cy]),
+                          jnp.stack([zero, zero, one])])
+
+    @property
+    def view(self) -> Float[Array, "4 4"]:
+        return _opencv_view(self.world_to_camera[:3, :3], self.world_to_camera[:3, 3])
+
+    @property
+    def projection(self) -> Float[Array, "4 4"]:
+        (fx, fy), (cx, cy) = self.focal, self.principal
+        return _opencv_projection(fx, fy, cx, cy, self.skew, self.near, self.far, self.width,
+                                  self.height)
+
+    @property
+    def eye(self) -> Float[Array, "3"]:
+        R, t = self.world_to_camera[:3, :3], self.world_to_camera[:3, 3]
+        return -(R.T @ t)
+
+
+def project(camera: AbstractCamera, points: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
     """World points → window coordinates `(x_w, y_w, z_w)`: origin bottom-left, depth in [0, 1].
 
     Image pixel `(row, col)` has its centre at `(col + 0.5, H − row − 0.5)`.

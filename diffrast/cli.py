@@ -1,13 +1,13 @@
-"""The ``diffrast`` command line.
+"""The renderer's command line, and the machinery every ``diffrast`` command shares.
 
 * ``diffrast render SCENE.toml [-o OUT.png] [--mode hard|soft] [--shading flat|gouraud|phong]
-  [--size WxH]``: render a scene file (see :mod:`diffrast.scene_file`) to a PNG.
-* ``diffrast fit SCENE.toml --target IMG [--target IMG ...] --free pose,light,material
-  [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S] -o OUTDIR``: fit the free values
-  of a scene to target images (see :mod:`fitting.command`).
-* ``diffrast demo [-o DIR]``: recover a known pose, light and material of the built-in
-  object from a rendered target and write the fit outputs to ``./diffrast-demo``.
+  [--size WxH]``: render a scene file (see `diffrast.scene_file`) to a PNG.
 * ``diffrast --version``.
+
+``python -m diffrast`` runs this renderer-only command line. The ``diffrast`` console script
+is the application's (`fitting.app.cli`): the same parser and error handling, with the
+``fit`` and ``demo`` commands added through ``main(argv, commands=...)``, so this package
+never imports the fitting package.
 
 Return codes: 0 success, 1 a runtime failure (an output file could not be written, the
 renderer failed), 2 a usage error or an invalid scene file, mesh or image (one line on stderr
@@ -54,7 +54,8 @@ def _size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def _error(message: str) -> None:
+def print_error(message: str) -> None:
+    """One line ``diffrast: error: message`` on stderr."""
     print(f"{PROG}: error: {message}", file=sys.stderr)
 
 
@@ -71,7 +72,7 @@ class _Parser(argparse.ArgumentParser):
     block; the message points at ``--help``)."""
 
     def error(self, message: str):
-        _error(f"{message} (see {self.prog} --help)")
+        print_error(f"{message} (see {self.prog} --help)")
         raise SystemExit(2)
 
 
@@ -177,21 +178,21 @@ def cmd_render(args: argparse.Namespace) -> int:
             spec, width=width, height=height, mode=args.mode, shading=args.shading
         )
     except (sf.SceneFileError, UsageError) as e:
-        _error(str(e))
+        print_error(str(e))
         return 2
     try:
         rgb, seconds = _render_spec(spec)
         _interrupt.check()  # Ctrl-C during the compilation or the render: stop before writing
     except sf.SceneFileError as e:  # e.g. a mesh file that exists but cannot be read
-        _error(f"{args.scene}: {e}")
+        print_error(f"{args.scene}: {e}")
         return 2
     except ValueError as e:  # refused before rendering, e.g. an image too large for memory
-        _error(f"{args.scene}: {e}")
+        print_error(f"{args.scene}: {e}")
         return 2
     try:
         _save(out, rgb)
     except OSError as e:
-        _error(f"cannot write {out}: {e.strerror or e}")
+        print_error(f"cannot write {out}: {e.strerror or e}")
         return 1
     c, r = spec.camera, spec.render
     print(
@@ -201,35 +202,24 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_fit(args: argparse.Namespace) -> int:
-    """Fit a scene to target images (the logic lives in :mod:`fitting.command`)."""
-    from fitting.command import run_fit
-
-    return run_fit(args)
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    """Recover pose, light and material of the built-in object (:mod:`fitting.demo`)."""
-    from fitting.command import run_demo
-
-    return run_demo(args)
-
-
-def _add_debug(p: argparse.ArgumentParser, default) -> None:
+def add_debug(p: argparse.ArgumentParser, default=argparse.SUPPRESS) -> None:
+    """The ``--debug`` flag (also accepted after a command)."""
     p.add_argument("--debug", action="store_true", default=default,
                    help="show Python tracebacks instead of one-line errors")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Sequence = ()) -> argparse.ArgumentParser:
+    """The argument parser: ``render`` plus each ``add_command(subparsers)`` of `commands`
+    (each adds one subcommand whose ``func(args) -> int`` runs it)."""
     parser = _Parser(
         prog=PROG, description="diffrast: a differentiable mesh renderer in JAX."
     )
     parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
-    _add_debug(parser, False)
+    add_debug(parser, False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     render = sub.add_parser("render", help="render a scene file to a PNG")
-    _add_debug(render, argparse.SUPPRESS)
+    add_debug(render, argparse.SUPPRESS)
     render.add_argument("scene", metavar="SCENE.toml", help="scene file")
     render.add_argument(
         "-o", "--output", metavar="OUT.png", help="output image (default: SCENE's name .png)"
@@ -241,19 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     render.set_defaults(func=cmd_render)
 
-    from fitting.command import add_demo_arguments, add_fit_arguments
-
-    fit = sub.add_parser("fit", help="fit free scene values to target images")
-    _add_debug(fit, argparse.SUPPRESS)
-    add_fit_arguments(fit)
-    fit.set_defaults(func=cmd_fit)
-
-    demo = sub.add_parser(
-        "demo", help="recover a known pose, light and material of the built-in object"
-    )
-    _add_debug(demo, argparse.SUPPRESS)
-    add_demo_arguments(demo)
-    demo.set_defaults(func=cmd_demo)
+    for add_command in commands:
+        add_command(sub)
     return parser
 
 
@@ -273,8 +252,9 @@ def _on_sigterm(signum, frame):
     raise _Terminated()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit code (see the module docstring)."""
+def main(argv: Sequence[str] | None = None, *, commands: Sequence = ()) -> int:
+    """Run the command line (with the extra `commands`, see `build_parser`); returns the exit
+    code (see the module docstring)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     previous = None
@@ -287,13 +267,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not debug:  # JAX logs the traceback of a failed run-time check before re-raising it
         callback_log.setLevel(logging.CRITICAL)
     try:
-        parser = build_parser()
+        parser = build_parser(commands)
         try:
             args = parser.parse_args(argv)
         except SystemExit as e:  # --help, --version, usage errors: keep main() returning an int
             return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
         if args.command is None:
-            _error("a command is required (render, fit, demo); see diffrast --help")
+            names = ", ".join(parser._subparsers._group_actions[0].choices)  # noqa: SLF001
+            print_error(f"a command is required ({names}); see {PROG} --help")
             return 2
         args.argv = argv  # recorded in result.json
         with _interrupt.deferred():  # Ctrl-C never raises inside XLA (see diffrast._interrupt)
@@ -301,17 +282,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         if debug:
             raise
-        _error("interrupted")
+        print_error("interrupted")
         return 130
     except _Terminated:
         if debug:
             raise
-        _error("terminated")
+        print_error("terminated")
         return 143
     except Exception as e:
         if debug:
             raise
-        _error(f"{_one_line(e)} (run with --debug for the traceback)")
+        print_error(f"{_one_line(e)} (run with --debug for the traceback)")
         return 1
     finally:
         callback_log.setLevel(log_level)
@@ -319,11 +300,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
-def run() -> None:
-    """The console entry point: `main()`, then exit. After Ctrl-C or SIGTERM (exit 130/143)
+def run(commands: Sequence = ()) -> None:
+    """A console entry point: `main(commands=commands)`, then exit. After Ctrl-C or SIGTERM (exit 130/143)
     the interpreter's teardown is skipped (`os._exit`, after flushing): a second Ctrl-C can
     interrupt XLA mid-compilation, and tearing down its state then can crash the process."""
-    code = main()
+    code = main(commands=commands)
     if code in (130, 143):
         sys.stdout.flush()
         sys.stderr.flush()

@@ -32,7 +32,7 @@ from jaxtyping import Array, Bool, Float, Int
 from . import transforms as tf
 from ._numerics import as_float
 from .blend import hard_blend, soft_blend
-from .camera import Camera
+from .camera import AbstractCamera
 from .mesh import Mesh, vertex_normals
 from .raster import expand_fragments, pixel_bounds, setup_triangles
 from .shading import Material, check_lights, check_values
@@ -46,16 +46,17 @@ class Scene(eqx.Module):
     """A mesh placed in the world by `model` (4x4, T·R·S), seen by `camera`, lit by `lights`."""
 
     mesh: Mesh
-    camera: Camera
+    camera: AbstractCamera
     lights: tuple
     material: Material
     model: Float[Array, "4 4"]
 
-    def __init__(self, mesh: Mesh, camera: Camera, lights, material: Material, model=None):
+    def __init__(self, mesh: Mesh, camera: AbstractCamera, lights, material: Material, model=None):
         if not isinstance(mesh, Mesh):
             raise TypeError(f"Scene(mesh=...) must be a diffrast.Mesh; got {type(mesh).__name__}")
-        if not isinstance(camera, Camera):
-            raise TypeError(f"Scene(camera=...) must be a diffrast.Camera; got "
+        if not isinstance(camera, AbstractCamera):
+            raise TypeError(f"Scene(camera=...) must be a diffrast camera (Camera, "
+                            f"PerspectiveCamera, OrthographicCamera, OpenCVCamera); got "
                             f"{type(camera).__name__}")
         if not isinstance(material, Material):
             raise TypeError(f"Scene(material=...) must be a diffrast.Material; got "

@@ -1,35 +1,33 @@
-"""fitting — inverse rendering with diffrast: parameters, losses, solvers, uncertainty.
+"""fitting — inverse rendering with diffrast: free leaves, losses, solvers, uncertainty.
 
-    base = SceneBase.from_spec(spec)                       # values of a scene file
-    space = ParamSpace.create(base, "pose,light,material") # what is free → flat y
-    objective = Objective.create(space, [target_rgba])     # residuals r(y)
-    result = fit(objective, solver="lm", steps=40)         # optimistix, step by step
-    result.values(), result.stderr()                        # user units ± standard errors
+    import optimistix as optx
+    free = [ft.Free(lambda s: s.model, ft.Rigid),                 # pose on SE(3)
+            ft.Free(lambda s: s.lights[1].position)]              # a light position
+    result = ft.fit(scene, [ft.Target(photo, mask)], free,
+                    optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8))
+    result.scene, result.estimates, result.converged               # fitted scene, ± errors
 
-Modules (one idea each): `lie` (SO(3)/SE(3) exp/log), `reparam` (unconstrained ↔ user
-values), `views` (look-at cameras), `base` (`SceneBase`), `names` (free-parameter names),
-`space` (`ParamSpace`: y ↔ scenes), `losses` (residuals, pyramid, robust), `objective`
-(`Objective`, `residual_fn`), `solvers` (by name), `driver` (the step loop, multi-start),
-`uncertainty` (standard errors), `fitter` (`fit`, `FitResult`), `spec_out` (fitted values →
-scene file), `images` (comparison and loss-curve images), `outputs` (an output folder),
-`synthetic` (perturbations, pose errors, noise), `command` (the `diffrast fit` /
-`diffrast demo` commands), `demo`.
+The data flow, one module per idea: `params` (`Free` selections of a scene ↔ one flat `y`;
+each leaf with its reparameterisation from `reparam`, poses on SE(3) via `lie`) →
+`objective` (`Target`s, `LossConfig`, `residual_fn(y, objective)`, with `losses`: masks,
+pyramid, robust) → `solvers` (optimistix solvers by name, for the command line) → `driver`
+(the step loop: progress, keep-best, stopping, multi-start) → `fitter` (`fit`,
+`fit_objective`, `FitResult`) → `uncertainty` (standard errors from JᵀJ). `synthetic` makes
+perturbations, pose errors and noise for experiments. Files, terminals and reports live in
+the application layer `fitting.app` (the `diffrast` command), which this package never
+imports; this package uses only diffrast's public API.
 """
 
 from . import lie as lie
 from . import losses as losses
-from . import outputs as outputs
+from . import solvers as solvers
 from . import synthetic as synthetic
-from .base import SceneBase as SceneBase
-from .base import decompose_model as decompose_model
-from .base import settings_from_spec as settings_from_spec
-from .driver import RunResult as RunResult
-from .driver import final_jacobian as final_jacobian
-from .driver import run as run
-from .driver import run_batch as run_batch
+from .fitter import Estimate as Estimate
 from .fitter import FitResult as FitResult
+from .fitter import as_solver as as_solver
 from .fitter import evaluate as evaluate
 from .fitter import fit as fit
+from .fitter import fit_objective as fit_objective
 from .fitter import render_views as render_views
 from .fitter import synthesize as synthesize
 from .objective import Aux as Aux
@@ -39,6 +37,8 @@ from .objective import Target as Target
 from .objective import residual_fn as residual_fn
 from .objective import scalar_fn as scalar_fn
 from .objective import trace_count as trace_count
+from .params import Free as Free
+from .params import Params as Params
 from .reparam import Additive as Additive
 from .reparam import Logit as Logit
 from .reparam import LogScale as LogScale
@@ -46,15 +46,13 @@ from .reparam import Rigid as Rigid
 from .reparam import UnitDirection as UnitDirection
 from .solvers import SOLVERS as SOLVERS
 from .solvers import make_solver as make_solver
-from .space import ParamSpace as ParamSpace
 from .uncertainty import Uncertainty as Uncertainty
 from .uncertainty import standard_errors as standard_errors
-from .views import View as View
 
 __all__ = [
-    "Additive", "Aux", "decompose_model", "evaluate", "final_jacobian", "fit", "FitResult",
-    "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver", "Objective", "outputs",
-    "ParamSpace", "render_views", "residual_fn", "Rigid", "run", "run_batch", "RunResult",
-    "scalar_fn", "SceneBase", "settings_from_spec", "SOLVERS", "standard_errors", "synthesize",
-    "synthetic", "Target", "trace_count", "Uncertainty", "UnitDirection", "View",
+    "Additive", "as_solver", "Aux", "Estimate", "evaluate", "fit", "fit_objective",
+    "FitResult", "Free", "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
+    "Objective", "Params", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
+    "solvers", "standard_errors", "synthesize", "synthetic", "Target", "trace_count",
+    "Uncertainty", "UnitDirection",
 ]

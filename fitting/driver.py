@@ -38,7 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from diffrast import _interrupt
+import diffrast as dr
+
 
 from .objective import Objective, lsq_fn, scalar_fn
 from .solvers import is_least_squares
@@ -47,7 +48,7 @@ __all__ = ["RunResult", "run", "run_batch", "function_for", "final_jacobian",
            "compile_step", "compile_jacobian", "in_background", "SUCCESS", "interruptible",
            "interrupted"]
 
-interruptible = _interrupt.deferred  # Ctrl-C between steps only (see diffrast._interrupt)
+interruptible = dr.interrupt.deferred  # Ctrl-C between steps only (see diffrast.interrupt)
 
 SUCCESS = ("converged", "plateau")
 DIVERGED = 1e3
@@ -147,8 +148,8 @@ class RunResult:
 
 
 def interrupted() -> bool:
-    """Whether Ctrl-C asked the fit to stop (`diffrast._interrupt`)."""
-    return _interrupt.requested()
+    """Whether Ctrl-C asked the fit to stop (`diffrast.interrupt`)."""
+    return dr.interrupt.requested()
 
 
 def _progress(total: int, desc: str, show: bool | None):
@@ -181,7 +182,7 @@ def run(objective: Objective, solver, y0, *, max_steps: int = 50, patience: int 
         raise ValueError(f"run(max_steps=...) must be a positive int; got {max_steps!r}")
     fn = function_for(solver)
     start = time.perf_counter()
-    y = jnp.asarray(y0, objective.space.dtype)
+    y = jnp.asarray(y0, objective.params.dtype)
     f_struct, aux_struct = _structs(fn, y, objective)
     state = _init(solver, fn, y, objective, f_struct, aux_struct)
     if on_init is not None:
@@ -278,7 +279,7 @@ def compile_step(objective: Objective, solver, y=None):
     renders at `y`. The targets' values do not matter: any objective with the same shapes
     and static settings then reuses the compiled code."""
     fn = function_for(solver)
-    y = objective.space.y0() if y is None else jnp.asarray(y, objective.space.dtype)
+    y = objective.params.y0() if y is None else jnp.asarray(y, objective.params.dtype)
     f_struct, aux_struct = _structs(fn, y, objective)
     state = _init(solver, fn, y, objective, f_struct, aux_struct)
     y1, state, aux = _step(solver, fn, y, objective, state)
@@ -325,9 +326,9 @@ def run_batch(objective: Objective, solver, ys, *, max_steps: int = 20,
     (`y` `[B n]`, `loss` `[B]`) and the per-step losses (`[B]` arrays)."""
     fn = function_for(solver)
     start = time.perf_counter()
-    ys = jnp.asarray(ys, objective.space.dtype)
-    if ys.ndim != 2 or ys.shape[1] != objective.space.size:
-        raise ValueError(f"run_batch(ys=...) must have shape (B, {objective.space.size}); got "
+    ys = jnp.asarray(ys, objective.params.dtype)
+    if ys.ndim != 2 or ys.shape[1] != objective.params.size:
+        raise ValueError(f"run_batch(ys=...) must have shape (B, {objective.params.size}); got "
                          f"{ys.shape}")
     f_struct, aux_struct = _structs(fn, ys[0], objective)
     states = _batch_init(solver, fn, ys, objective, f_struct, aux_struct)

@@ -1,8 +1,16 @@
-"""`fit`: one call from an `Objective` to fitted values with standard errors.
+"""`fit`: from a scene, target images and a selection of free leaves to a fitted scene.
 
-    result = fit(objective, solver="lm", steps=40)
-    result.values()          # {"transform.translation[0]": ..., "material.ks": ...}
+    result = fit(scene, [ft.Target(photo, mask)], [ft.Free(lambda s: s.model, ft.Rigid)],
+                 optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8))
+    result.scene             # the fitted diffrast.Scene
+    result.estimates         # {"model": Estimate(value [4 4], stderr [6], labels)}
+    result.values()          # {"model.translation[0]": ..., } flat, user units
     result.stderr()          # the same labels, standard errors in user units
+    result.converged, result.stopped, result.losses
+
+`fit` builds the `Params` and the `Objective` (fragment capacity planned and re-planned
+inside) and calls `fit_objective`, the same loop for callers that build an `Objective`
+themselves (e.g. to synthesise targets through the solver's own compiled step).
 
 Stages: `schedule=[(sigma, gamma, steps), ...]` anneals the soft renderer coarse to fine
 (σ, γ are array leaves: no recompilation between stages); without a schedule one stage uses
@@ -18,21 +26,26 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
+import optimistix as optx
 
-from diffrast import _interrupt
+import diffrast as dr
 
 from . import driver
-from .objective import Objective, residual_fn
+from .objective import LossConfig, Objective, Target, residual_fn
+from .params import Free, Params
 from .solvers import is_least_squares, make_solver
 from .uncertainty import Uncertainty, from_jacobian, jacobian, user_jacobian
 
-__all__ = ["FitResult", "fit", "evaluate", "render_views", "synthesize"]
+__all__ = ["Estimate", "FitResult", "fit", "fit_objective", "evaluate", "render_views",
+           "synthesize", "as_solver"]
 
 
 @eqx.filter_jit
@@ -42,7 +55,7 @@ def _evaluate(y, objective):
 
 def evaluate(objective: Objective, y):
     """`(r, aux)` at `y` (jitted once per objective structure)."""
-    return _evaluate(jnp.asarray(y, objective.space.dtype), objective)
+    return _evaluate(jnp.asarray(y, objective.params.dtype), objective)
 
 
 def render_views(objective: Objective, y) -> list[np.ndarray]:
@@ -65,9 +78,19 @@ def synthesize(objective: Objective, solver, y) -> list[np.ndarray]:
             for rgb, a in zip(aux.rgb, aux.alpha)]
 
 
-@dataclasses.dataclass
+class Estimate(NamedTuple):
+    """One free leaf's fit: `value` (user units, the leaf's shape; a pose: its 4x4 matrix),
+    `stderr` (`[k]`, one per `labels` entry: a pose's translation and rotation vector in
+    degrees; `inf` where unidentifiable; NaN when no uncertainty was computed)."""
+
+    value: np.ndarray
+    stderr: np.ndarray
+    labels: tuple
+
+
+@dataclasses.dataclass(frozen=True)
 class FitResult:
-    """Outcome of `fit`.
+    """Outcome of `fit` (immutable).
 
     `y0`, `y` initial and fitted unconstrained vectors; `initial_loss`, `loss`; `losses`
     every step's loss over all stages (`stage_ends`: step counts where stages ended);
@@ -98,8 +121,8 @@ class FitResult:
     start_losses: np.ndarray | None = None
 
     @property
-    def space(self):
-        return self.objective.space
+    def params(self):
+        return self.objective.params
 
     @property
     def converged(self) -> bool:
@@ -107,8 +130,8 @@ class FitResult:
 
     def values(self, y=None) -> dict[str, float]:
         """`{label: value}` in user units at `y` (default: the fitted point)."""
-        vec = np.asarray(self.space.user_vector(jnp.asarray(self.y if y is None else y)))
-        return dict(zip(self.space.labels, vec.tolist()))
+        vec = np.asarray(self.params.user_vector(jnp.asarray(self.y if y is None else y)))
+        return dict(zip(self.params.labels, vec.tolist()))
 
     def initial_values(self) -> dict[str, float]:
         return self.values(self.y0)
@@ -120,15 +143,27 @@ class FitResult:
         return dict(zip(self.uncertainty.labels, self.uncertainty.stderr.tolist()))
 
 
-def _warm(state, space) -> None:
+def _warm(state, params) -> None:
     driver.compile_jacobian(state)
-    user_jacobian(space, space.y0())
+    user_jacobian(params, params.y0())
+
+
+def as_solver(solver, *, rtol: float = 1e-6, atol: float = 1e-8):
+    """An optimistix solver from `solver`: an optimistix least-squares solver or minimiser
+    (returned as is), an optax `GradientTransformation` (wrapped in `optx.OptaxMinimiser`
+    with Cauchy tolerances `rtol`, `atol`), or None (`fitting.solvers.make_solver("lm")`)."""
+    if solver is None:
+        return make_solver("lm", rtol=rtol, atol=atol)
+    if isinstance(solver, optax.GradientTransformation):
+        return optx.OptaxMinimiser(solver, rtol=rtol, atol=atol)
+    is_least_squares(solver)  # raises TypeError naming what it got
+    return solver
 
 
 def _solver(solver, rtol, atol, learning_rate):
     if isinstance(solver, str):
         return solver, make_solver(solver, rtol=rtol, atol=atol, learning_rate=learning_rate)
-    is_least_squares(solver)  # type check
+    solver = as_solver(solver, rtol=rtol, atol=atol)
     return type(solver).__name__, solver
 
 
@@ -170,14 +205,15 @@ def _schedule(schedule, objective: Objective, steps: int) -> list[tuple[float, f
 
 
 @driver.interruptible()  # Ctrl-C stops between steps (a context manager used as decorator)
-def fit(objective: Objective, *, solver="lm", steps: int = 50,
-        schedule: Sequence | None = None, y0=None, starts=None, start_steps: int = 10,
-        spread=0.1, seed: int = 0, patience: int = 10, min_improvement: float = 1e-5,
-        loss_rtol: float = 0.0, frame_every: int = 1, progress: bool | None = None,
-        uncertainty: bool = True,
-        rtol: float = 1e-6, atol: float = 1e-8, learning_rate: float = 0.02,
-        margin: float = 1.25, callback=None) -> FitResult:
-    """Fit the objective's free parameters (see the module docstring).
+def fit_objective(objective: Objective, *, solver="lm", steps: int = 50,
+                  schedule: Sequence | None = None, y0=None, starts=None,
+                  start_steps: int = 10, spread=0.1, seed: int = 0, patience: int = 10,
+                  min_improvement: float = 1e-5, loss_rtol: float = 0.0,
+                  frame_every: int = 1, progress: bool | None = None,
+                  uncertainty: bool = True, rtol: float = 1e-6, atol: float = 1e-8,
+                  learning_rate: float = 0.02, margin: float = 1.25,
+                  callback=None) -> FitResult:
+    """Fit an `Objective`'s free parameters (`fit` builds the objective and calls this).
 
     `solver` is a name (`lm`, `gn`, `dogleg`, `bfgs`, `adam`; `rtol`, `atol`,
     `learning_rate` configure it) or an optimistix solver. `patience`/`min_improvement`
@@ -186,10 +222,10 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
     """
     start = time.perf_counter()
     name, solver_obj = _solver(solver, rtol, atol, learning_rate)
-    space = objective.space
-    y_init = np.asarray(space.y0() if y0 is None else y0, np.float64)
-    if y_init.shape != (space.size,):
-        raise ValueError(f"fit(y0=...) must have shape ({space.size},); got {y_init.shape}")
+    params = objective.params
+    y_init = np.asarray(params.y0() if y0 is None else y0, np.float64)
+    if y_init.shape != (params.size,):
+        raise ValueError(f"fit(y0=...) must have shape ({params.size},); got {y_init.shape}")
     stages = _schedule(schedule, objective, steps)
     y = y_init
     start_losses = None
@@ -218,7 +254,7 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
         # Compile the Jacobian materialisation (for the standard errors) while the first
         # step compiles: XLA compiles in parallel threads.
         if uncertainty and not background:
-            background.append(driver.in_background(_warm, state, space))
+            background.append(driver.in_background(_warm, state, params))
     total_steps, stopped, result = 0, "max_steps", "successful"
     for sigma, gamma, n in stages:
         obj = obj.with_soft(sigma, gamma)
@@ -244,7 +280,7 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
         if stopped in ("nan", "diverged", "interrupted"):
             break
     if stopped == "interrupted":
-        _interrupt.clear()  # honoured: the caller may now write the results
+        dr.interrupt.clear()  # honoured: the caller may now write the results
     if last is None and stopped == "interrupted":  # before the first step: y is the best
         _, aux_y = evaluate(obj, y)  # y0, or the best multi-start point
         _, aux0 = evaluate(obj, y_init) if ys is not None else (None, aux_y)
@@ -268,7 +304,7 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
     if uncertainty:
         rJ = driver.final_jacobian(last)
         r, J = rJ if rJ is not None else jacobian(obj, y)
-        unc = from_jacobian(space, y, r, J, obj.effective_count(),
+        unc = from_jacobian(params, y, r, J, obj.effective_count(),
                             quantization=obj.quantization(last.aux))
     to_np = lambda aux: [np.asarray(jax.device_get(x)) for x in aux.rgb]  # noqa: E731
     return FitResult(objective=obj, solver=name, y0=y_init, y=np.asarray(y, np.float64),
@@ -278,3 +314,55 @@ def fit(objective: Objective, *, solver="lm", steps: int = 50,
                      steps=total_steps, stopped=stopped, result=result,
                      seconds=time.perf_counter() - start, uncertainty=unc,
                      start_losses=start_losses)
+
+
+def _loss_options(loss) -> dict:
+    if loss is None:
+        return {}
+    if not isinstance(loss, LossConfig):
+        raise TypeError(f"fit(loss=...) must be a fitting.LossConfig; got {type(loss).__name__}")
+    return dict(rgb_weight=float(loss.rgb_weight), silhouette_weight=float(loss.silhouette_weight),
+                pyramid_levels=loss.pyramid_levels, robust=loss.robust,
+                robust_scale=float(loss.robust_scale), fade=loss.fade)
+
+
+def fit(scene, targets, free, solver=None, *, settings: dr.RenderSettings | None = None,
+        loss: LossConfig | None = None, build: Callable | None = None, steps: int = 50,
+        **options) -> FitResult:
+    """Fit the free leaves of `scene` to `targets` (see the module docstring).
+
+    **Arguments:**
+
+    - `scene`: the initial guess, a `diffrast.Scene` (or a pytree `build` turns into one).
+    - `targets`: a sequence of `fitting.Target` (or images `[H W 3|4]`, alpha = mask), each
+      seen by its `camera` (default: the scene's camera).
+    - `free`: a `fitting.Free` or a sequence of them (the leaves to fit).
+    - `solver`: an optimistix least-squares solver or minimiser, or an optax optimiser
+      (default: Levenberg–Marquardt, `fitting.solvers.make_solver("lm")`).
+    - `settings`: `diffrast.RenderSettings` (default: soft mode when a free leaf moves
+      geometry, so silhouettes have gradients, else hard); its capacity is planned inside.
+    - `loss`: a `fitting.LossConfig` (weights, pyramid, robust loss).
+    - `build`: a module-level function `tree -> diffrast.Scene` (see `fitting.Params`).
+    - `steps` and `options`: as for `fit_objective` (`schedule` for σ annealing, `starts`
+      for multi-start, `patience`, `uncertainty`, `callback`, `progress`, …).
+
+    **Returns:** an immutable `FitResult`: `.scene`, `.estimates` (value and standard errors
+    per free leaf), `.losses`, `.stopped`, `.converged`.
+    """
+    if isinstance(targets, (Target, np.ndarray)) or hasattr(targets, "shape"):
+        targets = [targets]
+    targets = [t if isinstance(t, Target) else Target(t) for t in targets]
+    if not targets:
+        raise ValueError("fit(targets=...) needs at least one target image")
+    params = Params.create(scene, free, cameras=[t.camera for t in targets], build=build)
+    if settings is None:
+        settings = dr.RenderSettings(mode="soft" if params.geometric else "hard")
+    if not isinstance(settings, dr.RenderSettings):
+        raise TypeError(f"fit(settings=...) must be a diffrast.RenderSettings; got "
+                        f"{type(settings).__name__}")
+    objective = Objective.create(params, targets, settings, **_loss_options(loss))
+    if isinstance(solver, str):
+        raise TypeError("fit(solver=...) takes a solver object (e.g. "
+                        "optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8) or optax.adam(0.02)); "
+                        "solver names are for the command line (fitting.solvers.make_solver)")
+    return fit_objective(objective, solver=as_solver(solver), steps=steps, **options)

@@ -1,6 +1,6 @@
 """`Objective`: parameters + target images + render settings + loss → residuals of `y`.
 
-    objective = Objective.create(space, [target_rgba, ...], settings)
+    objective = Objective.create(params, [target_rgba, ...], settings)   # (fitting.fit does this)
     r, aux = residual_fn(y, objective)       # [m] residuals (least squares)
     loss, aux = scalar_fn(y, objective)      # ½‖r‖² (minimisers)
 
@@ -39,7 +39,7 @@ from jaxtyping import Array, Bool, Float
 import diffrast as dr
 
 from . import losses
-from .space import ParamSpace
+from .params import Params
 
 __all__ = ["Target", "LossConfig", "Aux", "Objective", "residual_fn", "lsq_fn", "scalar_fn",
            "trace_count"]
@@ -57,7 +57,8 @@ def trace_count() -> int:
 
 
 class Target(eqx.Module):
-    """One target image: `rgb` `[H W 3]` and an optional `mask` `[H W]` in [0, 1].
+    """One target image: `rgb` `[H W 3]`, an optional `mask` `[H W]` in [0, 1] and an optional
+    `camera` (a diffrast camera; None: the scene's own camera) it was taken with.
 
     `levels` is the number of quantisation steps of the stored image (255 for 8-bit, 65535
     for 16-bit; 0 for a float image): the standard errors account for the rounding error it
@@ -69,8 +70,16 @@ class Target(eqx.Module):
     rgb: Float[Array, "H W 3"]
     mask: Float[Array, "H W"] | None
     step: Float[Array, ""]
+    camera: dr.AbstractCamera | None
 
-    def __init__(self, image, mask=None, *, dtype=None, levels: int | None = None):
+    def __init__(self, image, mask=None, *, camera=None, dtype=None, levels: int | None = None):
+        if camera is not None and not isinstance(camera, dr.AbstractCamera):
+            raise TypeError(f"Target(camera=...) must be a diffrast camera or None; got "
+                            f"{type(camera).__name__}")
+        self.camera = camera
+        if camera is not None and tuple(jnp.shape(image)[:2]) != (camera.height, camera.width):
+            raise ValueError(f"Target: the image is {jnp.shape(image)[1]}x{jnp.shape(image)[0]} "
+                             f"but its camera renders {camera.width}x{camera.height}")
         image = jnp.asarray(image)
         if jnp.issubdtype(image.dtype, jnp.integer):
             top = 255 if image.dtype == jnp.uint8 else 65535 if image.dtype == jnp.uint16 else 0
@@ -183,15 +192,16 @@ def _strong(settings: dr.RenderSettings, dtype) -> dr.RenderSettings:
 
 
 @eqx.filter_jit
-def _bind(space: ParamSpace, y):
-    return space.bind(y)
+def _bind(params: Params, y):
+    return params.bind(y)
 
 
-def _prepare_targets(space: ParamSpace, targets: Sequence) -> list[Target]:
-    """`Target`s in the space's dtype, one per view, with matching sizes."""
-    dtype = space.dtype
+def _prepare_targets(params: Params, targets: Sequence) -> list[Target]:
+    """`Target`s in the params' dtype, one per view, with matching sizes (their cameras are
+    the params' cameras: dropped here)."""
+    dtype = params.dtype
     targets = [t if isinstance(t, Target) else Target(t, dtype=dtype) for t in targets]
-    views = space.base.views
+    views = params.view_cameras()
     if len(targets) != len(views):
         raise ValueError(f"Objective: {len(targets)} target(s) for {len(views)} view(s); give "
                          f"one target per view")
@@ -202,23 +212,24 @@ def _prepare_targets(space: ParamSpace, targets: Sequence) -> list[Target]:
     return [eqx.tree_at(lambda x: x.step, Target(t.rgb.astype(dtype),
                                                  None if t.mask is None else t.mask.astype(dtype)),
                         t.step.astype(dtype))
-            for t in targets]
+            for t in targets]  # without camera: the params hold it
 
 
 class Objective(eqx.Module):
-    """Fields: `space` (`ParamSpace`), `targets` (tuple of `Target`, one per view),
+    """Fields: `params` (`Params`), `targets` (tuple of `Target`, one per view),
     `settings` (`diffrast.RenderSettings` with a planned capacity), `loss` (`LossConfig`)."""
 
-    space: ParamSpace
+    params: Params
     targets: tuple
     settings: dr.RenderSettings
     loss: LossConfig
 
-    def __init__(self, space, targets, settings, loss):
-        self.space, self.targets, self.settings, self.loss = space, tuple(targets), settings, loss
+    def __init__(self, params, targets, settings, loss):
+        self.params, self.targets = params, tuple(targets)
+        self.settings, self.loss = settings, loss
 
     @classmethod
-    def create(cls, space: ParamSpace, targets: Sequence | None = None,
+    def create(cls, params: Params, targets: Sequence | None = None,
                settings: dr.RenderSettings | None = None, *, margin: float = 1.25, y=None,
                **loss_options) -> Objective:
         """Check targets against the views, plan the fragment capacity at `y` (default y0).
@@ -229,18 +240,18 @@ class Objective(eqx.Module):
         `loss_options` go to `LossConfig` (rgb_weight, silhouette_weight, pyramid_levels,
         robust, robust_scale).
         """
-        if not isinstance(space, ParamSpace):
-            raise TypeError(f"Objective.create(space=...) must be a ParamSpace; got "
-                            f"{type(space).__name__}")
-        dtype = space.dtype
+        if not isinstance(params, Params):
+            raise TypeError(f"Objective.create(params=...) must be a Params; got "
+                            f"{type(params).__name__}")
+        dtype = params.dtype
         if targets is None:
-            targets = [jnp.zeros((v.height, v.width, 4), dtype) for v in space.base.views]
-        targets = _prepare_targets(space, targets)
+            targets = [jnp.zeros((v.height, v.width, 4), dtype) for v in params.view_cameras()]
+        targets = _prepare_targets(params, targets)
         settings = dr.RenderSettings() if settings is None else settings
         settings = _strong(dataclasses.replace(settings, on_overflow="flag"), dtype)
         loss = LossConfig(dtype=dtype, **loss_options)
-        obj = cls(space, targets, settings, loss)
-        return obj.replan(space.y0() if y is None else y, margin=margin)
+        obj = cls(params, targets, settings, loss)
+        return obj.replan(params.y0() if y is None else y, margin=margin)
 
     def replan(self, ys, margin: float = 1.25, *, grow_only: bool = False) -> Objective:
         """This objective with a capacity planned at `ys` (`[n]` or a batch `[B n]`): the
@@ -249,10 +260,10 @@ class Objective(eqx.Module):
         ys = np.atleast_2d(np.asarray(ys))
         capacity = self.settings.capacity if grow_only and self.settings.capacity else 0
         for y in ys:
-            for scene in _bind(self.space, jnp.asarray(y, self.space.dtype)):
+            for scene in _bind(self.params, jnp.asarray(y, self.params.dtype)):
                 capacity = max(capacity, dr.plan_capacity(scene, self.settings, margin=margin))
         settings = dataclasses.replace(self.settings, capacity=capacity)
-        return Objective(self.space, self.targets, settings, self.loss)
+        return Objective(self.params, self.targets, settings, self.loss)
 
     def with_soft(self, sigma, gamma) -> Objective:
         """σ and γ replaced (same dtype, same static shape: no recompilation)."""
@@ -262,13 +273,13 @@ class Objective(eqx.Module):
 
     def with_targets(self, targets: Sequence) -> Objective:
         """Same objective, other target images (same shapes and masks-or-not)."""
-        targets = _prepare_targets(self.space, targets)
+        targets = _prepare_targets(self.params, targets)
         for k, (new, old) in enumerate(zip(targets, self.targets)):
             if (new.mask is None) != (old.mask is None):
                 raise ValueError(f"Objective.with_targets: targets[{k}] must "
                                  f"{'have' if old.mask is not None else 'not have'} a mask, "
                                  f"like the target it replaces")
-        return Objective(self.space, targets, self.settings, self.loss)
+        return Objective(self.params, targets, self.settings, self.loss)
 
     @property
     def capacity(self) -> int:
@@ -331,7 +342,7 @@ def residual_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux
     cfg = objective.loss
     parts, rgbs, alphas, overflow, needed = [], [], [], [], []
     background = objective.settings.background
-    for scene, target in zip(objective.space.bind(y), objective.targets):
+    for scene, target in zip(objective.params.bind(y), objective.targets):
         out = dr.render(scene, objective.settings)
         rgb = out.rgb
         if cfg.fade:  # see LossConfig: continuous colours at the silhouette

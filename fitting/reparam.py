@@ -1,6 +1,7 @@
 """Smooth reparameterisations: unconstrained offsets `u` (what the solvers see) ↔ user values.
 
-Every reparameterisation stores the *initial* user value as `base` (an array leaf) and maps
+Every reparameterisation is built as `Kind(base, name=label, **options)` from the initial user
+value, which it stores as `base` (an array leaf), and maps
 an unconstrained offset `u` (flat, `[size]`) to a user value, with `u = 0` giving `base`:
 
 | class           | user value                           | constraint kept       | `size`   |
@@ -8,11 +9,12 @@ an unconstrained offset `u` (flat, `[size]`) to a user value, with `u = 0` givin
 | `Additive`      | `base + u`                           | none                  | base.size|
 | `LogScale`      | `base · exp(u)`                      | `> 0`                 | base.size|
 | `Logit`         | `sigmoid(logit(base) + u)`           | `∈ (0, 1)`            | base.size|
-| `Rigid`         | `base · exp(δ)` (4x4, δ ∈ R⁶ twist)  | on SE(3)              | 6 (or 3) |
+| `Rigid`         | `P0 · exp(δ) · S` (4x4, δ ∈ R⁶)      | on SE(3), scale kept  | 6 (or 3) |
 | `UnitDirection` | `exp([a·e₁ + b·e₂]×)·base`, u=(a, b) | unit length           | 2        |
 
-`Rigid` is the right perturbation `M = M0 · exp(δ)` (δ expressed in the object's own frame;
-see `fitting.lie`); `mode="rotation"` or `"translation"` frees only half of δ.
+`Rigid` is the right perturbation `M = P0 · exp(δ) · S` of a T·R·S matrix `M0 = P0 · S` (δ
+expressed in the object's own frame; see `fitting.lie`); `mode="rotation"` or
+`"translation"` frees only half of δ.
 `UnitDirection` rotates the initial direction about axes `e₁, e₂ ⊥ base`, so its two
 parameters are exactly the two degrees of freedom of a direction (no gauge freedom).
 `inverse(value)` returns the `u` that reproduces `value` (the round trip).
@@ -31,9 +33,10 @@ from jaxtyping import Array, Float
 
 from . import lie
 
-__all__ = ["Additive", "LogScale", "Logit", "Rigid", "UnitDirection", "RIGID_MODES"]
+__all__ = ["Additive", "LogScale", "Logit", "Rigid", "UnitDirection", "RIGID_MODES", "MARGIN"]
 
 RIGID_MODES = ("full", "rotation", "translation")
+MARGIN = 1e-3
 
 
 def _as_float(x) -> Array:
@@ -52,6 +55,10 @@ def _flat_labels(name: str, shape: tuple[int, ...]) -> tuple[str, ...]:
     return tuple(f"{name}[{i}][{j}]" for i in range(rows) for j in range(cols))
 
 
+def _labels(parts) -> tuple[str, ...]:
+    return tuple(lab for name, shape in parts for lab in _flat_labels(name, shape))
+
+
 class _Elementwise(eqx.Module):
     """Shared pieces of the element-wise reparameterisations (`base` any shape)."""
 
@@ -62,9 +69,13 @@ class _Elementwise(eqx.Module):
         """Number of unconstrained parameters (static)."""
         return int(self.base.size)
 
+    def parts(self, name: str) -> tuple[tuple[str, tuple[int, ...]], ...]:
+        """`((label, shape), ...)`: how `user_vector` splits into named values."""
+        return ((name, tuple(self.base.shape)),)
+
     def labels(self, name: str) -> tuple[str, ...]:
-        """One label per entry of `user_vector`, e.g. `light[1].position[0]`."""
-        return _flat_labels(name, self.base.shape)
+        """One label per entry of `user_vector`, e.g. `lights[1].position[0]`."""
+        return _labels(self.parts(name))
 
     def user_vector(self, value: Array) -> Array:
         """The value as a flat `[size]` vector in user units."""
@@ -74,7 +85,8 @@ class _Elementwise(eqx.Module):
 class Additive(_Elementwise):
     """`value = base + u` (positions, eye/target): no constraint."""
 
-    def __init__(self, base):
+    def __init__(self, base, *, name: str = "value"):
+        del name  # any value is allowed
         self.base = _as_float(base)
 
     def __call__(self, u: Float[Array, " n"]) -> Array:
@@ -102,19 +114,23 @@ class LogScale(_Elementwise):
 
 
 class Logit(_Elementwise):
-    """`value = sigmoid(logit(base) + u)` for values in (0, 1) (ka, kd, ks, colours).
+    """`value = sigmoid(logit(base) + u)` for values in (0, 1) (ka, kd, ks, colours, texels).
 
-    `base` must lie in (0, 1); `base_logit` is stored so the map is exact at `u = 0`.
+    `base` must lie in [0, 1]; values within `MARGIN` (1e-3) of 0 or 1 start from
+    `MARGIN` / `1 − MARGIN` (a logit needs an interior value). `base_logit` is stored so the
+    map is exact at `u = 0`.
     """
 
     base_logit: Array
 
     def __init__(self, base, *, name: str = "value"):
         base = _as_float(base)
-        if not isinstance(base, jax.core.Tracer) and bool(jnp.any((base <= 0) | (base >= 1))):
-            raise ValueError(f"{name}: a logit parameter needs an initial value strictly inside "
-                             f"(0, 1); got values in [{float(jnp.min(base))}, "
-                             f"{float(jnp.max(base))}]")
+        if not isinstance(base, jax.core.Tracer):
+            lo, hi = float(jnp.min(base)), float(jnp.max(base))
+            if not (lo >= 0 and hi <= 1):
+                raise ValueError(f"{name}: initial value(s) in [{lo:g}, {hi:g}] lie outside "
+                                 f"[0, 1]; a fitted {name} is kept in (0, 1)")
+        base = jnp.clip(base, MARGIN, 1 - MARGIN)
         self.base = base
         self.base_logit = jnp.log(base) - jnp.log1p(-base)
 
@@ -127,22 +143,35 @@ class Logit(_Elementwise):
 
 
 class Rigid(eqx.Module):
-    """`value = base · exp(δ)`: a rigid 4x4 pose updated on SE(3) (right perturbation).
+    """`value = P0 · exp(δ) · S`: a 4x4 model (or camera) matrix `M0 = P0 · S` whose rigid
+    part `P0` (rotation and translation) is updated on SE(3) by a right perturbation (δ in
+    the object's own, unscaled frame, see `fitting.lie`), its scale `S = diag(scale)` kept.
 
     `mode="full"` frees the whole twist `δ = (ω, v)` (6 parameters); `"rotation"` only `ω`
     (rotation about the object's origin), `"translation"` only `v` (3 parameters each).
+    `scale` are the column norms of `M0`'s linear part (the first negated when its
+    determinant is negative): exact for a T·R·S matrix, and `S = I` for a rigid one.
     """
 
     base: Float[Array, "4 4"]
+    scale: Float[Array, "3"]
     mode: str = eqx.field(static=True)
 
-    def __init__(self, base, mode: str = "full"):
+    def __init__(self, base, mode: str = "full", *, name: str = "pose"):
         if mode not in RIGID_MODES:
             raise ValueError(f"Rigid(mode=...) must be one of {RIGID_MODES}; got {mode!r}")
-        base = _as_float(base)
-        if base.shape != (4, 4):
-            raise ValueError(f"Rigid(base=...) must be a 4x4 matrix; got shape {base.shape}")
-        self.base = base
+        M = _as_float(base)
+        if M.shape != (4, 4):
+            raise ValueError(f"{name}: a rigid parameter needs a 4x4 matrix; got shape "
+                             f"{M.shape}")
+        A = M[:3, :3]
+        scale = jnp.linalg.norm(A, axis=0)
+        if not isinstance(scale, jax.core.Tracer) and not bool(jnp.all(scale > 0)):
+            raise ValueError(f"{name}: the matrix has a zero column (scale 0); it cannot be "
+                             f"fitted on SE(3)")
+        scale = scale.at[0].multiply(jnp.where(jnp.linalg.det(A) < 0, -1.0, 1.0))
+        self.base = M.at[:3, :3].set(A / scale[None, :])
+        self.scale = scale
         self.mode = mode
 
     @property
@@ -158,23 +187,31 @@ class Rigid(eqx.Module):
         return u
 
     def __call__(self, u: Float[Array, " n"]) -> Float[Array, "4 4"]:
-        return self.base @ lie.se3_exp(self._twist(u.astype(self.base.dtype)))
+        P = self.base @ lie.se3_exp(self._twist(u.astype(self.base.dtype)))
+        return P.at[:3, :3].multiply(self.scale[None, :])
+
+    def _rigid(self, value) -> Float[Array, "4 4"]:
+        value = _as_float(value)
+        return value.at[:3, :3].divide(self.scale[None, :])
 
     def inverse(self, value) -> Float[Array, " n"]:
-        delta = lie.se3_log(lie.rigid_inverse(self.base) @ _as_float(value))
+        delta = lie.se3_log(lie.rigid_inverse(self.base) @ self._rigid(value))
         if self.mode == "rotation":
             return delta[:3]
         if self.mode == "translation":
             return delta[3:]
         return delta
 
+    def parts(self, name: str) -> tuple[tuple[str, tuple[int, ...]], ...]:
+        return ((f"{name}.translation", (3,)), (f"{name}.rotation_vector_deg", (3,)))
+
     def labels(self, name: str) -> tuple[str, ...]:
-        return (_flat_labels(f"{name}.translation", (3,))
-                + _flat_labels(f"{name}.rotation_vector_deg", (3,)))
+        return _labels(self.parts(name))
 
     def user_vector(self, value: Float[Array, "4 4"]) -> Float[Array, "6"]:
-        """`(translation, rotation vector in degrees)` of the pose `value`."""
-        return jnp.concatenate([value[:3, 3], jnp.rad2deg(lie.so3_log(value[:3, :3]))])
+        """`(translation, rotation vector in degrees)` of the rigid part of `value`."""
+        R = self._rigid(value)[:3, :3]
+        return jnp.concatenate([value[:3, 3], jnp.rad2deg(lie.so3_log(R))])
 
 
 def _tangent_basis(d: Float[Array, "3"]) -> tuple[Array, Array]:
@@ -219,8 +256,11 @@ class UnitDirection(eqx.Module):
         w = jnp.where(s > 0, axis * (angle / jnp.where(s > 0, s, 1)), 0)
         return jnp.stack([w @ self.e1, w @ self.e2])
 
+    def parts(self, name: str) -> tuple[tuple[str, tuple[int, ...]], ...]:
+        return ((name, (3,)),)
+
     def labels(self, name: str) -> tuple[str, ...]:
-        return _flat_labels(name, (3,))
+        return _labels(self.parts(name))
 
     def user_vector(self, value: Array) -> Array:
         return value

@@ -6,7 +6,7 @@ At a least-squares optimum `y*` with residuals `r` (`[m]`) and Jacobian `J = ∂
     cov_y = s² (JᵀJ)⁻¹,   s² = r·r / (m − n),
 
 (`m` counts the residuals that carry information: masked-out pixels are not counted). The
-user-facing values `u = g(y)` (`ParamSpace.user_vector`: positions, intensities, ka…,
+user-facing values `u = g(y)` (`Params.user_vector`: positions, intensities, ka…,
 translation and rotation vector in degrees) get `cov_u = G cov_y Gᵀ` with `G = ∂g/∂y` (the
 delta method), and `stderr = sqrt(diag(cov_u))`. `JᵀJ` is inverted in float64 after scaling
 it to unit diagonal; directions it cannot resolve (eigenvalues below `1e-10` of the largest,
@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .objective import Objective, residual_fn
-from .space import ParamSpace
+from .params import Params
 
 __all__ = ["Uncertainty", "jacobian", "user_jacobian", "from_jacobian", "standard_errors"]
 
@@ -85,19 +85,19 @@ _residuals = eqx.filter_jit(residual_fn)
 
 
 @eqx.filter_jit
-def _user_jacobian(space, y):
-    return space.user_vector(y), jax.jacfwd(space.user_vector)(y)
+def _user_jacobian(params, y):
+    return params.user_vector(y), jax.jacfwd(params.user_vector)(y)
 
 
-def user_jacobian(space: ParamSpace, y) -> tuple[np.ndarray, np.ndarray]:
-    """`(u, G)`: the user-facing values `space.user_vector(y)` and `G = ∂u/∂y`."""
-    u, G = _user_jacobian(space, jnp.asarray(y, space.dtype))
+def user_jacobian(params: Params, y) -> tuple[np.ndarray, np.ndarray]:
+    """`(u, G)`: the user-facing values `params.user_vector(y)` and `G = ∂u/∂y`."""
+    u, G = _user_jacobian(params, jnp.asarray(y, params.dtype))
     return np.asarray(u, np.float64), np.asarray(G, np.float64)
 
 
 def jacobian(objective: Objective, y) -> tuple[np.ndarray, np.ndarray]:
     """`(r [m], J [m n])` at `y` by forward mode (one compiled function, cached)."""
-    r, J = _jacobian(jnp.asarray(y, objective.space.dtype), objective)
+    r, J = _jacobian(jnp.asarray(y, objective.params.dtype), objective)
     return np.asarray(r), np.asarray(J)
 
 
@@ -117,16 +117,16 @@ def _rounding_covariance(A: np.ndarray, x: np.ndarray, a: np.ndarray) -> np.ndar
     return cov
 
 
-def from_jacobian(space: ParamSpace, y, r, J, m: float, quantization=None) -> Uncertainty:
+def from_jacobian(params: Params, y, r, J, m: float, quantization=None) -> Uncertainty:
     """Standard errors from residuals `r`, Jacobian `J` at `y` and `m` informative residuals
     (see the module docstring). `quantization` is `(x, a)` from
     `Objective.quantization` (None: the targets are not quantised)."""
     r = np.asarray(r, np.float64)
     J = np.asarray(J, np.float64)
     n = J.shape[1]
-    if J.shape[0] != r.shape[0] or n != space.size:
+    if J.shape[0] != r.shape[0] or n != params.size:
         raise ValueError(f"from_jacobian: J {J.shape} does not match r {r.shape} and "
-                         f"{space.size} parameters")
+                         f"{params.size} parameters")
     dof = m - n
     s2 = float(r @ r / dof) if dof > 0 else float("inf")
     JtJ = J.T @ J
@@ -148,12 +148,12 @@ def from_jacobian(space: ParamSpace, y, r, J, m: float, quantization=None) -> Un
             cov_y = max(s2 - rounding, 0.0) / s2 * cov_y
         cov_y = cov_y + _rounding_covariance(A, x, a)
     weak = dead | (np.abs(V[:, ~keep]) > 1e-6).any(axis=1)
-    values, G = user_jacobian(space, y)
+    values, G = user_jacobian(params, y)
     cov_u = G @ cov_y @ G.T
     var = np.clip(np.diag(cov_u), 0, None)
     unresolved = (np.abs(G[:, weak]) > 0).any(axis=1) if weak.any() else np.zeros(len(var), bool)
     stderr = np.where(unresolved, np.inf, np.sqrt(var))
-    return Uncertainty(labels=space.labels, values=np.asarray(values, np.float64),
+    return Uncertainty(labels=params.labels, values=np.asarray(values, np.float64),
                        stderr=stderr, cov=cov_u, cov_y=cov_y, s2=s2, m=m, n=n,
                        rank=int(keep.sum()))
 
@@ -161,6 +161,6 @@ def from_jacobian(space: ParamSpace, y, r, J, m: float, quantization=None) -> Un
 def standard_errors(objective: Objective, y) -> Uncertainty:
     """Standard errors at `y` (the optimum) with a forward-mode Jacobian."""
     r, J = jacobian(objective, y)
-    _, aux = _residuals(jnp.asarray(y, objective.space.dtype), objective)
-    return from_jacobian(objective.space, y, r, J, objective.effective_count(),
+    _, aux = _residuals(jnp.asarray(y, objective.params.dtype), objective)
+    return from_jacobian(objective.params, y, r, J, objective.effective_count(),
                          quantization=objective.quantization(aux))

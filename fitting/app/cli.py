@@ -1,4 +1,8 @@
-"""The `diffrast fit` and `diffrast demo` commands (argument parsing lives in `diffrast.cli`).
+"""The `diffrast` command: the renderer's `render` (`diffrast.cli`) plus `fit` and `demo`.
+
+This is the application layer's entry point (the `diffrast` console script and
+`python -m fitting.app`): it adds the fitting commands to diffrast's parser and error
+handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never imports fitting.
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
@@ -6,10 +10,11 @@
 [--robust l2|huber|cauchy] -o OUTDIR`
 
 The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG, RGB or RGBA
-(alpha = mask, which adds silhouette residuals); with several targets, the k-th `--camera`
-file's `[camera]` table is the k-th target's camera (default: the scene's camera for all).
-`--mode auto` fits in soft mode when the pose or a camera is free (silhouettes need it), in
-the scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
+(alpha = mask, which adds silhouette residuals); with `--camera`, the k-th file's `[camera]`
+table is the k-th target's camera (default: the scene's camera for all; only the scene's
+camera can be free). `--free` names (see `fitting.app.free`) become `fitting.Free`
+selections once; the fit is `fitting.fit`. `--mode auto` fits in soft mode when the pose or
+the camera is free (silhouettes need it), in the scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
 perturbations from `--seed`) together (`jax.lax.map`) and keeps the best. Outputs: see
 `fitting.outputs`. Return codes: 0 success, 1 an output could not be written, 2 a usage error
 (invalid scene or camera file, unreadable target, a target whose size differs from its
@@ -24,36 +29,37 @@ import sys
 import time
 import tomllib
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
-from diffrast import _interrupt
+import diffrast as dr
+import fitting as ft
+from diffrast import cli as dcli
 from diffrast import scene_file as sf
-from diffrast.cli import (
-    PROG,
-    UsageError,
-    _error,
-    check_output_folder,
-    int_at_least,
-    positive_float,
-)
+from diffrast.cli import PROG, UsageError, check_output_folder, int_at_least, positive_float
 
-__all__ = ["add_fit_arguments", "add_demo_arguments", "run_fit", "run_demo"]
+from .free import parse_free
+from .scenes import camera_from_spec, scene_from_spec
+
+__all__ = ["add_fit_command", "add_demo_command", "add_fit_arguments", "add_demo_arguments",
+           "run_fit", "run_demo", "main", "run", "COMMANDS"]
+
+_error = dcli.print_error
 
 
 def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `diffrast fit` (see the module docstring)."""
-    from .solvers import SOLVERS
-
     p.add_argument("scene", metavar="SCENE.toml", help="scene file: the initial guess")
     p.add_argument("--target", action="append", required=True, metavar="IMG",
                    help="target image (PNG/JPEG, RGB or RGBA = with mask); repeat for views")
     p.add_argument("--camera", action="append", default=[], metavar="CAMERA.toml",
                    help="camera of the k-th target: a TOML file with a [camera] table")
     p.add_argument("--free", required=True, metavar="NAMES",
-                   help="free parameters: groups pose, camera, light, material, colors or "
-                        "names such as light[1].position, material.ks, camera.eye")
-    p.add_argument("--solver", choices=SOLVERS, default="lm", help="default: lm")
+                   help="free parameters: groups pose, camera, light, material, colors, "
+                        "texture or names such as light[1].position, light[1].color, "
+                        "material.ks, camera.eye, camera.fov_y")
+    p.add_argument("--solver", choices=ft.SOLVERS, default="lm", help="default: lm")
     p.add_argument("--steps", type=int_at_least(1), default=50, metavar="N", help="max steps (50)")
     p.add_argument("--patience", type=int_at_least(1), default=10, metavar="N",
                    help="stop after N steps without a relative improvement of 1e-5 (10)")
@@ -101,8 +107,6 @@ def _camera_file(path: str) -> sf.CameraSpec:
 
 
 def _load_target(path: str):
-    import diffrast as dr
-
     try:
         return dr.load_image_levels(path)  # integers: the fit knows the quantisation
     except (OSError, ValueError) as e:
@@ -153,44 +157,42 @@ def run_fit(args: argparse.Namespace) -> int:
     except sf.SceneFileError as e:
         _error(str(e))
         return 2
-    from .base import SceneBase, settings_from_spec
-    from .fitter import fit
-    from .objective import Objective, Target
-    from .outputs import write_outputs
-    from .space import ParamSpace
-
     try:
-        base = SceneBase.from_spec(spec, cameras)
-        space = ParamSpace.create(base, args.free)
+        scene, settings = scene_from_spec(spec)
+        scene, free = parse_free(args.free, scene)
+        views = [camera_from_spec(c) for c in cameras] if args.camera else [None] * len(targets)
+        params = ft.Params.create(scene, free, cameras=views)
     except sf.SceneFileError as e:
         _error(f"{args.scene}: {e}")
         return 2
     except ValueError as e:
         _error(str(e))
         return 2
-    geometric = any(n.startswith(("pose", "camera")) for n in space.names)
+    geometric = params.geometric
     mode = args.mode if args.mode != "auto" else ("soft" if geometric else spec.render.mode)
     if mode == "hard" and geometric:
         print(f"{PROG}: note: hard mode gives no silhouette gradients for pose/camera",
               file=sys.stderr)
-    render = dataclasses.replace(spec.render, mode=mode,
-                                 sigma=args.sigma or spec.render.sigma,
-                                 gamma=args.gamma or spec.render.gamma)
-    settings = settings_from_spec(dataclasses.replace(spec, render=render))
-    objective = Objective.create(space, [Target(t) for t in targets], settings,
-                                 pyramid_levels=args.pyramid,
-                                 robust=args.robust)
-    print(f"fitting {space.size} parameters ({', '.join(space.names)}) to "
+    settings = dataclasses.replace(
+        settings, mode=mode,
+        sigma=np.asarray(args.sigma or spec.render.sigma, settings.sigma.dtype),
+        gamma=np.asarray(args.gamma or spec.render.gamma, settings.gamma.dtype))
+    print(f"fitting {params.size} parameters ({', '.join(params.names)}) to "
           f"{len(targets)} target(s) with {args.solver}, {mode} mode")
-    result = fit(objective, solver=args.solver, steps=args.steps, seed=args.seed,
-                 patience=args.patience,
-                 starts=args.starts if args.starts > 1 else None,
-                 learning_rate=args.learning_rate)
+    solver = ft.make_solver(args.solver, learning_rate=args.learning_rate)
+    result = ft.fit(scene, [ft.Target(t, camera=v) for t, v in zip(targets, views)], free,
+                    solver, settings=settings,
+                    loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust),
+                    steps=args.steps, seed=args.seed, patience=args.patience,
+                    starts=args.starts if args.starts > 1 else None)
     out = Path(args.output)
     try:
         floats = [t.astype(np.float32) / np.iinfo(t.dtype).max for t in targets]
-        with _interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
-            write_outputs(out, result, spec, floats, cameras=cameras,
+        from .outputs import write_outputs
+
+        with dr.interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
+            write_outputs(out, result, spec, floats,
+                          cameras=cameras if args.camera else None,
                           target_files=args.target,
                           extra={"seed": args.seed, "mode": mode,
                                  "converged": result.converged,
@@ -214,7 +216,7 @@ EXIT_INTERRUPTED = 130
 def _fit_exit_code(result) -> int:
     """0 for a converged fit; 130 after Ctrl-C (best values so far written); 3 when it did
     not converge (step budget spent, non-finite or diverging loss), with a one-line note."""
-    if result.stopped == "interrupted" or _interrupt.requested():  # also while writing
+    if result.stopped == "interrupted" or dr.interrupt.requested():  # also while writing
         _error(f"interrupted after {result.steps} steps: wrote the best values so far "
                f"(result.json: \"stopped\": \"{result.stopped}\")")
         return EXIT_INTERRUPTED
@@ -265,3 +267,33 @@ def run_demo(args: argparse.Namespace) -> int:
     print(f"outputs in {folder}/: result.json, fitted.toml, comparison.png, loss.png, "
           f"progress.gif, target.png, initial.toml")
     return _fit_exit_code(result)
+
+
+def add_fit_command(sub) -> None:
+    """Add `fit` to a `diffrast.cli` subparsers object."""
+    p = sub.add_parser("fit", help="fit free scene values to target images")
+    dcli.add_debug(p)
+    add_fit_arguments(p)
+    p.set_defaults(func=run_fit)
+
+
+def add_demo_command(sub) -> None:
+    """Add `demo` to a `diffrast.cli` subparsers object."""
+    p = sub.add_parser("demo",
+                       help="recover a known pose, light and material of the built-in object")
+    dcli.add_debug(p)
+    add_demo_arguments(p)
+    p.set_defaults(func=run_demo)
+
+
+COMMANDS = (add_fit_command, add_demo_command)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`diffrast render|fit|demo ...`; returns the exit code (see `diffrast.cli`)."""
+    return dcli.main(argv, commands=COMMANDS)
+
+
+def run() -> None:
+    """The `diffrast` console entry point."""
+    dcli.run(COMMANDS)

@@ -10,6 +10,10 @@ a 3-level Gaussian pyramid of the colour residuals). `run_demo` returns the fit 
 of true / initial / recovered / error, and writes the usual fit outputs plus `target.png`
 and `initial.toml` (the perturbed scene: `diffrast fit initial.toml --target target.png
 --free pose,light[1].position,material` repeats the fit from the files).
+
+The fit goes through `fitting.Objective` rather than `fitting.fit` for one reason: the
+target is rendered by the solver's own compiled step (`fitting.synthesize`), which saves
+compiling a separate render.
 """
 
 from __future__ import annotations
@@ -22,16 +26,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import diffrast as dr
-from diffrast import _interrupt
+import fitting as ft
 from diffrast import scene_file as sf
 
-from .base import SceneBase, settings_from_spec
-from .fitter import FitResult, fit, synthesize
-from .objective import Objective
+from .free import parse_free
 from .outputs import write_outputs
-from .solvers import make_solver
-from .space import ParamSpace
-from .synthetic import pose_error
+from .scenes import scene_from_spec
 
 __all__ = ["DEMO_FREE", "demo_specs", "run_demo", "format_table"]
 
@@ -65,18 +65,7 @@ def demo_specs(size: int = SIZE) -> tuple[sf.SceneSpec, sf.SceneSpec]:
     return true, initial
 
 
-def _true_values(space: ParamSpace, true: sf.SceneSpec) -> dict:
-    tr = true.transform
-    pose = dr.transforms.compose(
-        dr.transforms.translate(jnp.asarray(tr.translation)),
-        dr.transforms.rotate(jnp.asarray(tr.rotation[:3]), math.radians(tr.rotation[3])))
-    m = true.material
-    return {"pose": pose, "light[1].position": jnp.asarray(true.lights[1].position),
-            "material.ka": m.ka, "material.kd": m.kd, "material.ks": m.ks,
-            "material.shininess": m.shininess}
-
-
-def format_table(result: FitResult, y_true) -> tuple[str, dict]:
+def format_table(result: ft.FitResult, y_true) -> tuple[str, dict]:
     """The true / initial / recovered / error table, and a summary of the errors: rotation
     (degrees, geodesic), translation (% of the object size), light position (world units),
     material (largest relative error)."""
@@ -90,12 +79,12 @@ def format_table(result: FitResult, y_true) -> tuple[str, dict]:
         t = 0.0 if abs(true[lab]) < 1e-6 else true[lab]  # float32 round-off of zeros
         lines.append(f"{lab:<33} {t:>10.5g} {init[lab]:>10.5g} {fitted[lab]:>11.6g} "
                      f"{err:>9.1e} {s:>8.1e}")
-    space = result.space
-    v_fit = space.values(jnp.asarray(result.y, space.dtype))
-    v_true = space.values(jnp.asarray(y_true, space.dtype))
-    rot_err, t_err = pose_error(v_fit["pose"], v_true["pose"])
-    light_err = float(np.linalg.norm(np.asarray(v_fit["light[1].position"])
-                                     - np.asarray(v_true["light[1].position"])))
+    params = result.params
+    v_fit = params.values(jnp.asarray(result.y, params.dtype))
+    v_true = params.values(jnp.asarray(y_true, params.dtype))
+    rot_err, t_err = ft.synthetic.pose_error(v_fit["model"], v_true["model"])
+    light_err = float(np.linalg.norm(np.asarray(v_fit["lights[1].position"])
+                                     - np.asarray(v_true["lights[1].position"])))
     mat_err = max(abs(fitted[k] - true[k]) / abs(true[k]) for k in
                   ("material.ka", "material.kd", "material.ks", "material.shininess"))
     summary = {"rotation_error_deg": rot_err,
@@ -109,24 +98,24 @@ def format_table(result: FitResult, y_true) -> tuple[str, dict]:
 
 
 def run_demo(folder="diffrast-demo", *, size: int = SIZE, steps: int = 30,
-             progress: bool | None = None) -> tuple[FitResult, str, dict]:
+             progress: bool | None = None) -> tuple[ft.FitResult, str, dict]:
     """Run the demo and write its outputs to `folder`; returns `(result, table, paths)`."""
     true, initial = demo_specs(size)
-    base = SceneBase.from_spec(initial)
-    space = ParamSpace.create(base, DEMO_FREE)
-    settings = settings_from_spec(initial)
-    y_true = np.asarray(space.inverse(_true_values(space, true)))
-    objective = Objective.create(space, None, settings, y=np.stack([y_true, space.y0()]),
-                                 pyramid_levels=PYRAMID, silhouette_weight=SILHOUETTE_WEIGHT)
-    solver = make_solver("lm", rtol=1e-5, atol=1e-7)
+    scene, settings = scene_from_spec(initial)
+    scene, free = parse_free(DEMO_FREE, scene)
+    params = ft.Params.create(scene, free)
+    y_true = np.asarray(params.inverse(params.read(scene_from_spec(true)[0])))
+    objective = ft.Objective.create(params, None, settings, y=np.stack([y_true, params.y0()]),
+                                    pyramid_levels=PYRAMID, silhouette_weight=SILHOUETTE_WEIGHT)
+    solver = ft.make_solver("lm", rtol=1e-5, atol=1e-7)
     # The target comes out of the (compiled) solver step itself: no separate render compile.
-    target = synthesize(objective, solver, y_true)
+    target = ft.synthesize(objective, solver, y_true)
     objective = objective.with_targets(target)
-    result = fit(objective, solver=solver, steps=steps, patience=5, loss_rtol=1e-9,
-                 progress=progress)
+    result = ft.fit_objective(objective, solver=solver, steps=steps, patience=5,
+                              loss_rtol=1e-9, progress=progress)
     table, summary = format_table(result, y_true)
     folder = Path(folder)
-    with _interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
+    with dr.interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
         paths = write_outputs(folder, result, initial, target, target_files=["target.png"],
                               extra={"demo": {"true_scene": true.to_dict(), "errors": summary,
                                               "true_values": result.values(y_true)}})

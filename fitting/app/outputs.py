@@ -1,15 +1,16 @@
-"""The output folder of a fit (`diffrast fit` and `diffrast demo`).
+"""The output folder of a fit (`diffrast fit`, `diffrast demo` and the examples).
 
 `write_outputs(folder, result, spec, targets, ...)` writes
 
 * `result.json` — solver, iterations, why it stopped, final and initial loss, loss history,
   wall time, every free value (initial, fitted, standard error; `null` when unidentifiable)
-  under scene-schema names, the fitted scene (`fitted`, the scene-file dict), the fitted
-  cameras of every view, and the names of the files below;
+  under its path label (`model.translation`, `lights[1].position`, `camera.fov_y`), the
+  fitted scene (`fitted`, the scene-file dict), the cameras of every view, and the names of
+  the files below;
 * `fitted.toml` — the scene with the fitted values (renderable by `diffrast render`; with
-  free per-vertex colours the mesh is written to `fitted_mesh.ply` and referenced). Not
-  written when the space has custom parameters applied by a hook (they are not in the
-  scene schema; `result.json` still lists them);
+  free per-vertex colours or texture the mesh is written to `fitted_mesh.ply` /
+  `fitted_mesh.obj` and referenced). Not written when the fit's scene is a custom tree
+  (`build`, e.g. a scene graph: not in the scene schema; `result.json` still lists them);
 * `comparison.png` (target | initial | fitted | |difference|, one row per view),
   `loss.png` (loss curve), `progress.gif` (renders of view 0 during the fit),
   `fitted_view{k}.png` and `initial_view{k}.png`.
@@ -21,6 +22,7 @@ is too: it is staged in a hidden folder and moved into place with `result.json` 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -29,31 +31,26 @@ import tempfile
 from collections import OrderedDict
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 import diffrast as dr
 from diffrast import scene_file as sf
 from diffrast.io import _atomic_write
+from fitting import FitResult
 
-from . import images
-from .fitter import FitResult
-from .spec_out import fitted_mesh, fitted_spec, view_specs
+from . import report
+from .scenes import fitted_mesh, fitted_spec
 
 __all__ = ["parameter_table", "write_outputs", "write_json"]
 
 _UNITS = {"translation": "world units", "rotation_vector_deg": "degrees (axis·angle)",
           "position": "world units", "direction": "unit vector", "intensity": "",
-          "eye": "world units", "target": "world units", "color": "RGB in [0, 1]",
-          "colors": "RGB in [0, 1]"}
-
-
-def _group(label: str) -> tuple[str, int | None]:
-    """`'light[1].position[2]'` → `('light[1].position', 2)`; scalars → `(label, None)`."""
-    if label.endswith("]"):
-        head, _, idx = label[:-1].rpartition("[")
-        if idx.isdigit() and head:
-            return head, int(idx)
-    return label, None
+          "eye": "world units", "target": "world units", "up": "unit vector",
+          "fov_y": "degrees", "height_world": "world units", "color": "RGB in [0, 1]",
+          "colors": "RGB in [0, 1]", "texture": "RGB in [0, 1]", "focal": "pixels",
+          "principal": "pixels"}
 
 
 def _finite(x: float):
@@ -61,24 +58,21 @@ def _finite(x: float):
 
 
 def parameter_table(result: FitResult) -> "OrderedDict[str, dict]":
-    """`{name: {"initial", "value", "stderr", "unit"}}` with vectors as lists, grouped by
-    parameter (`transform.translation`, `light[1].position`, `material.ks`, …)."""
-    values = result.values()
-    initial = result.initial_values()
-    stderr = result.stderr()
+    """`{name: {"initial", "value", "stderr", "unit"}}` per user-facing value of the fit
+    (`model.translation`, `lights[1].position`, `material.ks`, …; vectors as lists)."""
+    params = result.params
+    value = np.asarray(params.user_vector(jnp.asarray(result.y, params.dtype)), np.float64)
+    initial = np.asarray(params.user_vector(jnp.asarray(result.y0, params.dtype)), np.float64)
+    stderr = (np.full(value.shape, np.nan) if result.uncertainty is None
+              else np.asarray(result.uncertainty.stderr, np.float64))
     table: OrderedDict[str, dict] = OrderedDict()
-    for label in values:
-        name, idx = _group(label)
-        entry = table.setdefault(name, {"initial": [], "value": [], "stderr": [],
-                                        "unit": _UNITS.get(name.rsplit(".", 1)[-1], "")})
-        entry["initial"].append(initial[label])
-        entry["value"].append(values[label])
-        entry["stderr"].append(_finite(stderr[label]) if label in stderr else None)
-        entry["vector"] = idx is not None
-    for entry in table.values():
-        if not entry.pop("vector"):
-            for k in ("initial", "value", "stderr"):
-                entry[k] = entry[k][0]
+    for name, shape, sl in params.parts():
+        se = [None if result.uncertainty is None else _finite(v) for v in stderr[sl]]
+        entry = {"initial": initial[sl].tolist(), "value": value[sl].tolist(), "stderr": se,
+                 "unit": _UNITS.get(name.rsplit(".", 1)[-1], "")}
+        if shape == ():
+            entry.update({k: entry[k][0] for k in ("initial", "value", "stderr")})
+        table[name] = entry
     return table
 
 
@@ -95,8 +89,9 @@ def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
     """Write the output folder (see the module docstring); returns `{what: path}`.
 
     `spec` is the initial scene (its non-free values are kept), `targets` the target
-    images (`[H W 3|4]`, one per view), `cameras` the views' initial `CameraSpec`s (default:
-    `spec.camera`), `target_files` their file names (for the record), `extra` more JSON keys.
+    images (`[H W 3|4]`, one per view), `cameras` the views' `CameraSpec`s (an entry None, or
+    `cameras=None`: the scene's own, fitted camera), `target_files` their file names (for the
+    record), `extra` more JSON keys.
 
     Nothing is lost if the process dies while writing: every file is first written into a
     hidden staging folder inside `folder` (`.partial-*`, removed on any exception and, if a
@@ -113,6 +108,10 @@ def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
         staged = _write_all(staging, folder, result, spec, targets, cameras=cameras,
                             target_files=target_files, extra=extra)
         paths = {}
+        named = set(staged.values())
+        for p in sorted(staging.iterdir()):  # files beside a mesh (an OBJ's .mtl and texture)
+            if p not in named:
+                os.replace(p, folder / p.name)
         for what, p in sorted(staged.items(), key=lambda item: item[0] == "result"):
             paths[what] = folder / p.name
             os.replace(p, paths[what])
@@ -124,20 +123,22 @@ def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
 def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec, targets, *,
                cameras, target_files, extra) -> dict:
     """`write_outputs`' files, written into `folder`; references point into `final`."""
-    space = result.space
-    cameras = list(cameras) if cameras is not None else [spec.camera]
+    params = result.params
+    cameras = list(cameras) if cameras is not None else [None] * len(result.renders)
     paths = {}
-    fitted = fitted_spec(spec, space, result.y)
-    mesh = fitted_mesh(space, result.y)
+    values = {k: np.asarray(jax.device_get(v), np.float64)
+              for k, v in params.values(jnp.asarray(result.y, params.dtype)).items()}
+    scene_tree = isinstance(params.tree, dr.Scene)
+    fitted = fitted_spec(spec, values) if scene_tree else spec
+    mesh = fitted_mesh(params.tree.mesh, values) if scene_tree else None
     if mesh is not None:
-        mesh_path = folder / "fitted_mesh.ply"
+        mesh_path = folder / ("fitted_mesh.obj" if mesh.texture is not None
+                              else "fitted_mesh.ply")
         dr.save_mesh(mesh, mesh_path)
-        fitted = sf.SceneSpec(mesh=sf.MeshSpec(path=str((final / mesh_path.name).resolve())),
-                              transform=fitted.transform, camera=fitted.camera,
-                              lights=fitted.lights, material=fitted.material,
-                              render=fitted.render)
+        fitted = dataclasses.replace(
+            fitted, mesh=sf.MeshSpec(path=str((final / mesh_path.name).resolve())))
         paths["mesh"] = mesh_path
-    if space.hook is None:
+    if scene_tree:
         paths["scene"] = folder / "fitted.toml"
         sf.dump_scene_file(fitted, paths["scene"], relative_to=final)
     for k, (init, fit) in enumerate(zip(result.initial_renders, result.renders)):
@@ -146,13 +147,13 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec,
             dr.save_image(p, np.clip(img, 0, 1))
             paths[f"{tag}_view{k}"] = p
     paths["comparison"] = folder / "comparison.png"
-    dr.save_image(paths["comparison"], images.comparison(
+    dr.save_image(paths["comparison"], report.comparison(
         [np.asarray(t)[..., :3] for t in targets], result.initial_renders, result.renders))
     paths["loss"] = folder / "loss.png"
-    dr.save_image(paths["loss"], images.loss_plot(result.losses, result.stage_ends))
+    dr.save_image(paths["loss"], report.loss_plot(result.losses, result.stage_ends))
     paths["progress"] = folder / "progress.gif"
-    frames = result.frames or [images.to_uint8(result.initial_renders[0]),
-                               images.to_uint8(result.renders[0])]
+    frames = result.frames or [report.to_uint8(result.initial_renders[0]),
+                               report.to_uint8(result.renders[0])]
     frames = frames + [frames[-1]] * 5  # hold the last frame
     dr.save_gif(paths["progress"], np.stack(frames), fps=8)
     unc = result.uncertainty
@@ -164,7 +165,7 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec,
         final_loss=result.loss,
         initial_loss=result.initial_loss,
         wall_time_s=result.seconds,
-        free=list(space.names),
+        free=list(params.names),
         parameters=parameter_table(result),
         standard_errors=None if unc is None else OrderedDict(
             method="cov = s2 (J^T J)^-1 at the optimum, delta method to user units",
@@ -172,7 +173,7 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec,
         loss_history=result.losses,
         stage_ends=result.stage_ends,
         fitted=fitted.to_dict(),
-        views=[c.to_dict() for c in view_specs(cameras, space, result.y)],
+        views=[(fitted.camera if c is None else c).to_dict() for c in cameras],
         targets=list(target_files) if target_files is not None else None,
         multistart_losses=None if result.start_losses is None else [
             _finite(v) for v in np.asarray(result.start_losses).tolist()],
