@@ -15,6 +15,7 @@ import json
 import jax.numpy as jnp
 import pytest
 
+from benchmarks import harness, scenes
 from benchmarks import run as bench
 
 
@@ -84,16 +85,16 @@ def test_skipped_cases_are_recorded(tmp_path):
 
 
 def _soft_fwd_bwd_memory(faces: int, size: int, sigma: float):
-    params, faces_arr = bench.make_params(faces)
-    lights = bench.lights_rest_default()
-    eyes = bench.batch_eyes(1)
-    capacity, needed = bench.plan(params, faces_arr, eyes, size, "soft", sigma, lights)
-    settings = bench.make_settings("soft", sigma, capacity)
-    _, fwd_bwd = bench.make_functions(size, 1)
-    args = (params, bench.f32(eyes), faces_arr, lights, settings,
-            jnp.zeros((1, size, size, 3), bench.F32), jnp.zeros((1, size, size), bench.F32))
-    compiled, _ = bench.compile_fn(fwd_bwd, args)
-    return bench.memory_of(compiled)["total_bytes"], capacity, needed
+    params, faces_arr = scenes.make_params(faces)
+    lights = scenes.lights_rest_default()
+    eyes = scenes.batch_eyes(1)
+    capacity, needed = scenes.plan(params, faces_arr, eyes, size, "soft", sigma, lights)
+    settings = scenes.make_settings("soft", sigma, capacity)
+    _, fwd_bwd = scenes.make_functions(size, 1)
+    args = (params, scenes.f32(eyes), faces_arr, lights, settings,
+            jnp.zeros((1, size, size, 3), scenes.F32), jnp.zeros((1, size, size), scenes.F32))
+    compiled, _ = harness.compile_fn(fwd_bwd, args)
+    return harness.memory_of(compiled)["total_bytes"], capacity, needed
 
 
 @pytest.mark.slow
