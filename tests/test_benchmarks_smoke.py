@@ -1,8 +1,10 @@
 """Smoke test of the benchmark suite (`python -m benchmarks.run`) and its memory-scaling guard.
 
 No timing is asserted anywhere: the CI machine is shared and small. The suite runs in-process
-in a tiny configuration (1,280 faces at 64², hard mode, one timed run) and the test checks the
-structure of the JSON it writes, the skip bookkeeping and the markdown report.
+once, in a tiny configuration (1,280 faces at 64², hard mode, one timed run, made the standard
+case), and the tests check the structure of the JSON it writes, that each target it can
+evaluate follows its rule and the others say "not measured", the llvmpipe side by side (a
+visible skip without GL), the skip bookkeeping, the peak-RSS meter and the markdown report.
 
 The scaling guard compiles (never runs) the soft forward+backward pass and reads XLA's
 `memory_analysis()`, so it is deterministic and independent of machine load.
@@ -13,25 +15,39 @@ from __future__ import annotations
 import json
 
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from benchmarks import harness, scenes
 from benchmarks import run as bench
+
+# The targets the smoke run can evaluate: it measures only the hard case, and that case is
+# made the standard one (--std-faces/--std-size), so the hard-vs-llvmpipe ratio (with GL) and
+# the compile time get a value; everything else needs a sweep, soft mode, --fit or --targets.
+EVALUATED = {"hard_fwd_bwd_vs_llvmpipe", "compile_time"}
+RSS_METHODS = ("getrusage after clear_refs reset",
+               "getrusage high-water growth (reset not permitted)")
 
 
 def _main(tmp_path, *extra):
     out = tmp_path / "results.json"
     md = tmp_path / "RESULTS.md"
     argv = ["--quick", "--faces", "1280", "--sizes", "64", "--modes", "hard", "--batch", "1",
-            "--repeats", "1", "--no-targets", "--out", str(out), "--write-results", str(md),
-            *extra]
+            "--repeats", "1", "--no-targets", "--std-faces", "1280", "--std-size", "64",
+            "--out", str(out), "--write-results", str(md), *extra]
     results = bench.main(argv, log=lambda *a, **k: None)
     return results, out, md
 
 
-def test_quick_run_json_structure(tmp_path):
-    results, out, md = _main(tmp_path)
-    on_disk = json.loads(out.read_text())
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """One tiny in-process run shared by the tests below: (results, JSON on disk, md path)."""
+    results, out, md = _main(tmp_path_factory.mktemp("quick"))
+    return results, json.loads(out.read_text()), md
+
+
+def test_quick_run_json_structure(quick_run):
+    results, on_disk, _ = quick_run
     assert on_disk["schema"] == bench.SCHEMA == results["schema"]
     for key in ("date", "command", "machine", "versions", "config", "scene", "llvmpipe",
                 "cases", "targets"):
@@ -54,25 +70,68 @@ def test_quick_run_json_structure(tmp_path):
         assert d["memory"]["total_bytes"] > 0
         assert d["memory"]["total_bytes"] == (d["memory"]["temp"] + d["memory"]["argument"]
                                               + d["memory"]["output"])
-        assert d["rss_peak_delta_bytes"] >= 0
-    if on_disk["llvmpipe"]["enabled"]:
-        assert case["llvmpipe"]["min_s"] > 0
-        assert set(case["ratio_vs_llvmpipe"]) == {"fwd", "fwd_bwd"}
-        # Same scene, same matrices, same lighting: the two renderers agree.
-        assert case["agreement_vs_llvmpipe"]["coverage_agreement"] > 0.99
+        assert isinstance(d["rss_peak_delta_bytes"], int), d["rss_peak_delta_bytes"]
+        assert d["rss_method"] in RSS_METHODS, d["rss_method"]
 
-    names = {t["name"] for t in on_disk["targets"]}
+
+def test_quick_run_llvmpipe_side_by_side(quick_run):
+    _, on_disk, _ = quick_run
+    if not on_disk["llvmpipe"]["enabled"]:
+        pytest.skip(f"llvmpipe unavailable: {on_disk['llvmpipe']['reason']}")
+    (case,) = on_disk["cases"]
+    assert case["llvmpipe"]["min_s"] > 0
+    assert set(case["ratio_vs_llvmpipe"]) == {"fwd", "fwd_bwd"}
+    # Same scene, same matrices, same lighting: the two renderers agree.
+    assert case["agreement_vs_llvmpipe"]["coverage_agreement"] > 0.99
+
+
+def test_quick_run_targets(quick_run):
+    _, on_disk, _ = quick_run
+    targets = {t["name"]: t for t in on_disk["targets"]}
     assert {"hard_fwd_bwd_vs_llvmpipe", "soft_fwd_bwd_time", "soft_vs_pytorch3d_cpu",
-            "soft_peak_memory", "compile_time", "no_recompiles", "pose_fit_time"} <= names
-    for t in on_disk["targets"]:
-        assert t["passed"] in (True, False, None)
+            "soft_peak_memory", "faces_slope[hard fwd_bwd]", "coverage_slope", "compile_time",
+            "no_recompiles", "pose_fit_time"} == set(targets)
+    # The face series has one point (1,280 faces): no slope, no verdict.
+    slope = targets.pop("faces_slope[hard fwd_bwd]")
+    assert (slope["value"], slope["passed"], slope["detail"]) == (None, None, {"faces": [1280]})
+    evaluated = EVALUATED if on_disk["llvmpipe"]["enabled"] else EVALUATED - {
+        "hard_fwd_bwd_vs_llvmpipe"}
+    for name, t in targets.items():
+        if name in evaluated:
+            # A measured target has a positive value and its verdict follows its rule.
+            assert t["value"] > 0, t
+            assert t["passed"] is (t["value"] <= t["target"]), t
+        else:
+            assert t["value"] is None and t["passed"] is None, t
+            assert "not measured" in t["detail"], t
+    (case,) = on_disk["cases"]
+    assert targets["compile_time"]["value"] == max(case["fwd"]["compile_s"],
+                                                   case["fwd_bwd"]["compile_s"])
+
+
+def test_quick_run_markdown(quick_run, tmp_path):
+    _, _, md = quick_run
     text = md.read_text()
     assert "## Targets" in text and "## All cases" in text and "## What dominates" in text
+    assert "| hard | 1,280 | 64 | 1 |" in text
 
     # The markdown can be regenerated from the JSON alone.
     md2 = tmp_path / "again.md"
+    out = md.with_name("results.json")
     bench.main(["--from-json", str(out), "--write-results", str(md2)], log=lambda *a: None)
     assert md2.read_text() == text
+
+
+def test_peak_rss_sees_an_allocation():
+    n = 64 * 2**20
+    with harness.PeakRSS() as rss:
+        block = np.ones(n, np.uint8)  # written, so resident
+    assert block[-1] == 1
+    assert isinstance(rss.delta, int) and rss.delta == max(0, rss.peak - rss.base)
+    assert rss.peak >= rss.base
+    assert rss.method in RSS_METHODS
+    if rss.reset:  # the high-water mark restarted at entry: the block's own peak
+        assert rss.delta >= 0.9 * n, (rss.delta, n)
 
 
 def test_skipped_cases_are_recorded(tmp_path):
