@@ -157,11 +157,12 @@ def _fit_section(fit) -> list:
                      f"including compilation, {d['warm_wall_s']:.2f} s warm, "
                      f"{d['steps']} steps, converged: {d.get('converged')} "
                      f"({d['result']}); {_fit_errors(k, d)}")
-    fp = fit.get("fitting_package", {})
-    L.append(f"* fitting package: importable {fp.get('importable')}, used "
-             f"{fp.get('used')}" + (f", missing API {fp['missing']}" if fp.get("missing")
-                                     else "") + (f" ({fp['note']})" if fp.get("note")
-                                                 else ""))
+    fp = fit.get("fitting_package")
+    if fp:  # recorded by runs before the fitting package's API became fixed
+        L.append(f"* fitting package: importable {fp.get('importable')}, used "
+                 f"{fp.get('used')}" + (f", missing API {fp['missing']}" if fp.get("missing")
+                                         else "") + (f" ({fp['note']})" if fp.get("note")
+                                                     else ""))
     return L
 
 

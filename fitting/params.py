@@ -190,6 +190,10 @@ class Params(eqx.Module):
             paths.append(path)
             names.append(name)
             reparams.append(f.kind(leaf, name=name, **dict(f.options)))
+        if None not in cameras and any(path_label(p).startswith("camera") for p in paths):
+            raise ValueError("free: the scene's camera is free but no target uses it (every "
+                             "target has its own camera); free leaves of the scene's camera "
+                             "need a target without `camera`")
         if len(set(names)) != len(names):
             raise ValueError(f"free: two free leaves have the same label: {names}")
         return cls(scene, cameras, reparams, paths, names, build)

@@ -1,20 +1,54 @@
-"""Small problems shared by several test files (one compiled program per worker process)."""
+"""Tiny scenes and fit problems shared by the test files (one compiled program per worker).
+
+Every builder is cached, so the tests that share a problem share its compiled solver step.
+"""
 
 import functools
 
+import jax.numpy as jnp
 import numpy as np
 
+import diffrast as dr
 import fitting as ft
 from diffrast import scene_file as sf
+from fitting.app.free import parse_free
+from fitting.app.scenes import scene_from_spec
+
+OBJECT_SIZE = 1.9  # the default object's diameter (its farthest vertex is at 0.95)
+
+
+def default_spec(size: int = 32, mode: str = "hard", **render) -> sf.SceneSpec:
+    """The built-in scene file at `size`² in `mode` (`render` overrides `[render]` keys)."""
+    spec = sf.with_overrides(sf.default_scene(), width=size, height=size, mode=mode)
+    if render:
+        import dataclasses
+
+        spec = dataclasses.replace(spec, render=dataclasses.replace(spec.render, **render))
+    return spec
+
+
+def params_for(spec: sf.SceneSpec, free: str, *, dtype=None, cameras=None):
+    """`(params, settings, scene)` for the `--free` names `free` over a scene file."""
+    scene, settings = scene_from_spec(spec, dtype=dtype)
+    scene, frees = parse_free(free, scene)
+    return ft.Params.create(scene, frees, cameras=cameras), settings, scene
 
 
 @functools.lru_cache(maxsize=None)
 def light_problem(size: int = 32):
-    """`(space, objective)`: the built-in scene in hard mode, float32, `size`², free = the
+    """`(params, objective)`: the built-in scene in hard mode, float32, `size`², free = the
     ambient intensity and the point light's position and intensity (5 values); the target
     is a black RGB placeholder (replace it with `objective.with_targets`)."""
-    spec = sf.with_overrides(sf.default_scene(), width=size, height=size, mode="hard")
-    space = ft.ParamSpace.create(ft.SceneBase.from_spec(spec), "light")
-    objective = ft.Objective.create(space, [np.zeros((size, size, 3), np.float32)],
-                                    ft.settings_from_spec(spec))
-    return space, objective
+    params, settings, _ = params_for(default_spec(size, "hard"), "light", dtype=jnp.float32)
+    objective = ft.Objective.create(params, [np.zeros((size, size, 3), np.float32)], settings)
+    return params, objective
+
+
+def textured_cube(size_px: int = 8, seed: int = 0) -> dr.Mesh:
+    """A unit cube with per-vertex uvs (x, y of each vertex + 0.5) and a random
+    `size_px`² texture in [0.2, 0.8] (float32)."""
+    cube = dr.cube(1.0)
+    uvs = np.asarray(cube.vertices)[:, :2] + 0.5
+    texture = np.random.default_rng(seed).uniform(0.2, 0.8, (size_px, size_px, 3))
+    return dr.Mesh(cube.vertices, cube.faces, uvs=uvs.astype(np.float32),
+                   texture=texture.astype(np.float32))

@@ -1,4 +1,4 @@
-"""Parameterisations: reparameterisation round trips, free-name resolution, binding, specs."""
+"""Parameterisations: reparameterisation round trips, `Free` selections and binding."""
 
 import dataclasses
 import math
@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 import diffrast as dr
 import fitting as ft
 from diffrast import scene_file as sf
-from fitting import names, spec_out
+from fitting.app.scenes import scene_from_spec
 
 RNG = np.random.default_rng(1)
 
@@ -49,7 +49,8 @@ def test_logit_round_trip_and_range():
     assert np.all((np.asarray(v) > 0) & (np.asarray(v) < 1))
     np.testing.assert_allclose(r.inverse(v), u, atol=1e-9)
     with pytest.raises(ValueError, match="material.ka"):
-        ft.Logit(1.0, name="material.ka")
+        ft.Logit(1.5, name="material.ka")
+    np.testing.assert_allclose(ft.Logit(1.0)(jnp.zeros(1)), 1 - ft.reparam.MARGIN)
 
 
 @pytest.mark.parametrize("mode", ["full", "rotation", "translation"])
@@ -81,7 +82,23 @@ def test_rigid_user_vector_is_translation_and_rotation_vector_in_degrees():
     r = ft.Rigid(np.eye(4))
     np.testing.assert_allclose(r.user_vector(jnp.asarray(M)), [1, 2, 3, *np.degrees(w)],
                                atol=1e-10)
-    assert r.labels("transform")[3] == "transform.rotation_vector_deg[0]"
+    assert r.labels("model")[3] == "model.rotation_vector_deg[0]"
+
+
+def test_rigid_keeps_the_scale_of_a_trs_matrix():
+    """M0 = T·R·S: the fitted matrix is P0·exp(δ)·S, rigid part on SE(3), scale unchanged."""
+    S = np.diag([2.0, 0.5, 1.5, 1.0])
+    P0 = np.asarray(ft.lie.se3_exp(jnp.array([0.3, -0.2, 0.5, 1.0, 2.0, 3.0])))
+    r = ft.Rigid(P0 @ S)
+    np.testing.assert_allclose(r.scale, [2.0, 0.5, 1.5], atol=1e-12)
+    u = jnp.asarray(RNG.standard_normal(6) * 0.4)
+    M = np.asarray(r(u))
+    expected = P0 @ np.asarray(ft.lie.se3_exp(u)) @ S
+    np.testing.assert_allclose(M, expected, atol=1e-12)
+    np.testing.assert_allclose(r.inverse(M), u, atol=1e-10)
+    np.testing.assert_allclose(r(jnp.zeros(6)), P0 @ S, atol=1e-14)
+    with pytest.raises(ValueError, match="zero column"):
+        ft.Rigid(np.diag([1.0, 0.0, 1.0, 1.0]), name="model")
 
 
 def test_unit_direction_round_trip_and_two_parameters():
@@ -101,61 +118,7 @@ def test_unit_direction_round_trip_and_two_parameters():
         ft.UnitDirection(jnp.zeros(3))
 
 
-# ------------------------------------------------------------------ names
-
-
-def _lights():
-    return (dr.AmbientLight(intensity=0.2), dr.PointLight(position=(1.0, 2.0, 3.0)),
-            dr.DirectionalLight(direction=(0.0, 1.0, 0.0)))
-
-
-@pytest.mark.parametrize("free, expected", [
-    ("pose", ["pose"]),
-    ("pose.rotation", ["pose.rotation"]),
-    ("pose.rotation, pose.translation", ["pose"]),
-    ("light", ["light[0].intensity", "light[1].position", "light[1].intensity",
-               "light[2].direction", "light[2].intensity"]),
-    ("light[1]", ["light[1].position", "light[1].intensity"]),
-    ("light.intensity", ["light[0].intensity", "light[1].intensity", "light[2].intensity"]),
-    ("material", ["material.ka", "material.kd", "material.ks", "material.shininess"]),
-    ("material.ks,pose,light[1].position", ["pose", "light[1].position", "material.ks"]),
-    ("camera", ["camera.eye", "camera.target"]),
-    ("colors,material.color", ["material.color", "colors"]),
-])
-def test_resolve(free, expected):
-    assert names.resolve(free, _lights(), 1, [True]) == expected
-
-
-def test_resolve_multiview_camera_names():
-    assert names.resolve("camera.eye,camera[1].target", _lights(), 2, [True, True]) == [
-        "camera[0].eye", "camera[1].eye", "camera[1].target"]
-
-
-@pytest.mark.parametrize("free, message", [
-    ("materal", "did you mean 'material'"),
-    ("light[3].position", "3 light"),
-    ("light[0].position", "ambient light"),
-    ("light.direction2", "unknown parameter"),
-    ("camera[2].eye", "view"),
-    ("pose.scale", "unknown parameter"),
-    ("", "no parameter"),
-])
-def test_resolve_errors_name_the_token(free, message):
-    with pytest.raises(ValueError, match=message):
-        names.resolve(free, _lights(), 1, [True])
-
-
-def test_resolve_field_no_light_has():
-    with pytest.raises(ValueError, match="no light of the scene has a 'position'"):
-        names.resolve("light.position", (dr.AmbientLight(),), 1, [True])
-
-
-def test_fixed_camera_cannot_be_freed():
-    with pytest.raises(ValueError, match="fixed camera"):
-        names.resolve("camera", _lights(), 1, [False])
-
-
-# ------------------------------------------------------------------ spaces and binding
+# ------------------------------------------------------------------ selections and binding
 
 
 @pytest.fixture(scope="module")
@@ -167,124 +130,145 @@ def spec():
         scale=(1.0, 2.0, 0.5), rotation=(1.0, 1.0, 0.0, 30.0), translation=(0.1, 0.2, 0.3)))
 
 
-def test_y0_reproduces_the_scene_file(spec):
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, "pose,camera,light,material,colors,material.color")
+@pytest.fixture(scope="module")
+def scene(spec):
+    return scene_from_spec(spec, dtype=jnp.float64)[0]
+
+
+def _all_free():
+    return [ft.Free(lambda s: s.model, ft.Rigid),
+            ft.Free(lambda s: s.camera.eye), ft.Free(lambda s: s.camera.target),
+            ft.Free(lambda s: s.camera.fov_y, ft.LogScale),
+            ft.Free(lambda s: s.lights[0].intensity, ft.LogScale),
+            ft.Free(lambda s: s.lights[1].position),
+            ft.Free(lambda s: s.lights[1].color, ft.LogScale),
+            ft.Free(lambda s: s.lights[2].direction, ft.UnitDirection),
+            ft.Free(lambda s: s.material.ks, ft.Logit),
+            ft.Free(lambda s: s.material.shininess, ft.LogScale),
+            ft.Free(lambda s: s.material.color, ft.Logit)]
+
+
+def test_labels_are_the_selected_paths(scene):
+    params = ft.Params.create(scene, _all_free())
+    assert params.names == ("model", "camera.eye", "camera.target", "camera.fov_y",
+                            "lights[0].intensity", "lights[1].position", "lights[1].color",
+                            "lights[2].direction", "material.ks", "material.shininess",
+                            "material.color")
+    assert params.size == 6 + 3 + 3 + 1 + 1 + 3 + 3 + 2 + 1 + 1 + 3
+    assert len(params.labels) == params.user_vector(params.y0()).shape[0]
+    assert params.labels[:2] == ("model.translation[0]", "model.translation[1]")
+    assert [p[0] for p in params.parts()][:2] == ["model.translation", "model.rotation_vector_deg"]
+    assert params.geometric
+
+
+def test_y0_reproduces_the_scene_file(spec, scene):
+    params = ft.Params.create(scene, _all_free())
     ref, _ = sf.build_scene(spec, dtype=jnp.float64)
-    (scene,) = space.bind(space.y0())
-    np.testing.assert_allclose(scene.model, ref.model, atol=1e-14)
-    np.testing.assert_allclose(scene.camera.view, ref.camera.view, atol=1e-14)
-    np.testing.assert_allclose(scene.camera.projection, ref.camera.projection, atol=1e-14)
-    for a, b in zip(scene.lights, ref.lights):
+    (bound,) = params.bind(params.y0())
+    np.testing.assert_allclose(bound.model, ref.model, atol=1e-14)
+    np.testing.assert_allclose(bound.camera.view, ref.camera.view, atol=1e-14)
+    np.testing.assert_allclose(bound.camera.projection, ref.camera.projection, atol=1e-14)
+    for a, b in zip(bound.lights, ref.lights):
         if isinstance(a, dr.DirectionalLight):  # kept unit length (the shader normalises)
             b = dataclasses.replace(b, direction=b.direction / jnp.linalg.norm(b.direction))
         for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-            np.testing.assert_allclose(x, y, atol=1e-14)
+            np.testing.assert_allclose(x, y, atol=1e-12)
     for f in ("ka", "kd", "ks", "shininess", "color"):
-        np.testing.assert_allclose(getattr(scene.material, f), getattr(ref.material, f),
+        np.testing.assert_allclose(getattr(bound.material, f), getattr(ref.material, f),
                                    atol=1e-12)
-    np.testing.assert_allclose(scene.mesh.colors, ref.mesh.colors, atol=1e-12)
 
 
-def test_values_inverse_round_trip_and_layout(spec):
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, "pose,light,material,camera.eye")
-    assert space.size == 6 + 3 + (1 + 3 + 1 + 2 + 1) + 4
-    y = jnp.asarray(RNG.standard_normal(space.size) * 0.2)
-    back = space.inverse(space.values(y))
-    np.testing.assert_allclose(back, y, atol=1e-9)
-    assert len(space.labels) == space.user_vector(y).shape[0]
+def test_values_inverse_round_trip(scene):
+    params = ft.Params.create(scene, _all_free())
+    y = jnp.asarray(RNG.standard_normal(params.size) * 0.2)
+    np.testing.assert_allclose(params.inverse(params.values(y)), y, atol=1e-9)
+    np.testing.assert_allclose(params.inverse(params.read(params.scene_at(y))), y, atol=1e-9)
 
 
-def test_bind_changes_only_free_values(spec):
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, "light[1].position")
-    (s0,) = space.bind(space.y0())
-    (s1,) = space.bind(jnp.array([0.5, 0.0, 0.0]))
+def test_bind_changes_only_the_selected_leaves(scene):
+    params = ft.Params.create(scene, ft.Free(lambda s: s.lights[1].position))
+    s0 = params.scene_at(params.y0())
+    s1 = params.scene_at(jnp.array([0.5, 0.0, 0.0]))
     np.testing.assert_allclose(s1.lights[1].position - s0.lights[1].position, [0.5, 0, 0])
-    np.testing.assert_allclose(s1.model, s0.model)
-    np.testing.assert_allclose(s1.material.kd, s0.material.kd)
+    for a, b in zip(jax.tree_util.tree_leaves(eqx_without_light(s1)),
+                    jax.tree_util.tree_leaves(eqx_without_light(s0))):
+        np.testing.assert_array_equal(a, b)
 
 
-def test_unit_coefficients_start_inside_and_bad_ones_are_rejected(spec):
-    zero_ks = dataclasses.replace(spec, material=dataclasses.replace(spec.material, ks=0.0))
-    space = ft.ParamSpace.create(ft.SceneBase.from_spec(zero_ks), "material.ks")
-    assert float(space.values(space.y0())["material.ks"]) == pytest.approx(1e-3)
-    big_kd = dataclasses.replace(spec, material=dataclasses.replace(spec.material, kd=1.5))
+def eqx_without_light(s):
+    return dataclasses.replace(s, lights=s.lights[:1] + s.lights[2:])
+
+
+def test_equal_selections_have_equal_static_parts(scene):
+    """Two fits that free the same leaves (new lambdas each time) share compiled code."""
+    import equinox as eqx
+
+    a = ft.Params.create(scene, [ft.Free(lambda s: s.model, ft.Rigid)])
+    b = ft.Params.create(scene, [ft.Free(lambda t: t.model, ft.Rigid)])
+    sa, sb = (jax.tree_util.tree_structure(eqx.partition(p, eqx.is_array)[1]) for p in (a, b))
+    assert sa == sb and eqx.partition(a, eqx.is_array)[1] == eqx.partition(b, eqx.is_array)[1]
+
+
+@pytest.mark.parametrize("where, message", [
+    (lambda s: s.camera.view, "computed value"),
+    (lambda s: s.mesh.colors, "picks None"),
+    (lambda s: s.mesh.faces, "not a float array"),
+    (lambda s: s.lights, "one array leaf"),
+])
+def test_bad_selections_name_the_entry(scene, where, message):
+    with pytest.raises(ValueError, match=message):
+        ft.Params.create(scene, [ft.Free(lambda s: s.model, ft.Rigid), ft.Free(where)])
+
+
+def test_selection_errors(scene):
+    with pytest.raises(ValueError, match="selected twice"):
+        ft.Params.create(scene, [ft.Free(lambda s: s.model), ft.Free(lambda s: s.model)])
+    with pytest.raises(ValueError, match="nothing is free"):
+        ft.Params.create(scene, [])
+    with pytest.raises(TypeError, match="fitting.Free"):
+        ft.Params.create(scene, ["model"])
     with pytest.raises(ValueError, match="material.kd"):
-        ft.ParamSpace.create(ft.SceneBase.from_spec(big_kd), "material")
+        big = dataclasses.replace(scene, material=dataclasses.replace(scene.material, kd=1.5))
+        ft.Params.create(big, ft.Free(lambda s: s.material.kd, ft.Logit))
 
 
-def test_decompose_model_recovers_trs():
-    M = np.asarray(dr.transforms.compose(
-        dr.transforms.translate(jnp.array([1.0, -2.0, 0.5])),
-        dr.transforms.rotate(jnp.array([0.2, 1.0, -0.3]), 1.1),
-        dr.transforms.scale(jnp.array([2.0, 0.5, 1.5]))))
-    t, R, s = ft.decompose_model(M)
-    np.testing.assert_allclose(t, [1.0, -2.0, 0.5], atol=1e-6)
-    np.testing.assert_allclose(s, [2.0, 0.5, 1.5], atol=1e-6)
-    rebuilt = np.eye(4)
-    rebuilt[:3, :3] = R * s
-    rebuilt[:3, 3] = t
-    np.testing.assert_allclose(rebuilt, M, atol=1e-6)
+def test_unit_coefficients_start_inside(scene):
+    zero = dataclasses.replace(scene, material=dataclasses.replace(scene.material, ks=0.0))
+    params = ft.Params.create(zero, ft.Free(lambda s: s.material.ks, ft.Logit))
+    assert float(params.values(params.y0())["material.ks"]) == pytest.approx(1e-3)
 
 
-def test_fitted_spec_writes_the_pose_back_as_trs(spec, tmp_path):
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, "pose,light[1].position,material.ks,camera.eye")
-    y = jnp.asarray(RNG.standard_normal(space.size) * 0.3)
-    fitted = spec_out.fitted_spec(spec, space, y)
-    path = tmp_path / "fitted.toml"
-    sf.dump_scene_file(fitted, path)
-    scene, _ = sf.build_scene(sf.load_scene_file(path), dtype=jnp.float64)
-    (expected,) = space.bind(y)
-    np.testing.assert_allclose(scene.model, expected.model, atol=1e-9)
-    np.testing.assert_allclose(scene.lights[1].position, expected.lights[1].position,
-                               atol=1e-12)
-    np.testing.assert_allclose(scene.material.ks, expected.material.ks, atol=1e-12)
-    np.testing.assert_allclose(scene.camera.view, expected.camera.view, atol=1e-9)
-    assert fitted.transform.scale == pytest.approx((1.0, 2.0, 0.5))
-
-
-def test_rotation_axis_degrees_identity_and_pi():
-    assert spec_out.rotation_axis_degrees(np.eye(3)) == (0.0, 1.0, 0.0, 0.0)
-    x, y, z, deg = spec_out.rotation_axis_degrees(Rotation.from_rotvec([0, 0, math.pi])
-                                                  .as_matrix())
-    assert deg == pytest.approx(180.0) and abs(z) == pytest.approx(1.0)
-
-
-def test_scene_base_from_scene_and_fixed_view():
-    scene, _ = sf.build_scene(sf.with_overrides(sf.default_scene(), width=16, height=16),
-                              dtype=jnp.float64)
-    base = ft.SceneBase.from_scene(scene)
-    space = ft.ParamSpace.create(base, "pose")
-    (bound,) = space.bind(space.y0())
-    np.testing.assert_allclose(bound.model, scene.model, atol=1e-12)
-    np.testing.assert_allclose(bound.camera.view, scene.camera.view)
-    with pytest.raises(ValueError, match="fixed camera"):
-        ft.ParamSpace.create(base, "camera")
-
-
-def test_free_camera_moves_the_view_and_is_written_back(spec):
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, "camera")
-    assert space.names == ("camera.eye", "camera.target")
-    J = jax.jacfwd(lambda y: space.bind(y)[0].camera.view)(space.y0())
+def test_free_camera_moves_the_view(scene):
+    params = ft.Params.create(scene, [ft.Free(lambda s: s.camera.eye),
+                                      ft.Free(lambda s: s.camera.target)])
+    J = jax.jacfwd(lambda y: params.bind(y)[0].camera.view)(params.y0())
     assert np.abs(np.asarray(J)).sum(axis=(0, 1)).min() > 0  # every parameter moves the view
-    y = jnp.asarray([0.1, -0.2, 0.3, 0.05, 0.0, -0.1])
-    fitted = spec_out.fitted_spec(spec, space, y)
-    assert fitted.camera.eye == pytest.approx(tuple(np.add(spec.camera.eye, [0.1, -0.2, 0.3])))
-    assert fitted.camera.target == pytest.approx((0.05, 0.0, -0.1))
 
 
-def test_multiview_names_and_view_specs(spec):
-    cams = [spec.camera, dataclasses.replace(spec.camera, eye=(3.0, 0.0, 1.0))]
-    base = ft.SceneBase.from_spec(spec, views=cams, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, "camera[1].eye,pose")
-    assert space.names == ("pose", "camera[1].eye")
-    y = jnp.zeros(space.size).at[6].set(0.5)
-    scenes = space.bind(y)
-    assert len(scenes) == 2
-    np.testing.assert_allclose(scenes[0].model, scenes[1].model)
-    specs = spec_out.view_specs(cams, space, y)
-    assert specs[0] == cams[0] and specs[1].eye == pytest.approx((3.5, 0.0, 1.0))
+def test_per_target_cameras(scene, spec):
+    other = dr.PerspectiveCamera(jnp.array([3.0, 0.0, 1.0]), jnp.zeros(3), width=24,
+                                 height=20)
+    params = ft.Params.create(scene, ft.Free(lambda s: s.model, ft.Rigid),
+                              cameras=[None, other])
+    y = jnp.zeros(6).at[0].set(0.5)
+    s0, s1 = params.bind(y)
+    np.testing.assert_allclose(s0.model, s1.model)
+    np.testing.assert_allclose(s0.camera.view, scene.camera.view)
+    np.testing.assert_allclose(s1.camera.view, other.view)
+    with pytest.raises(ValueError, match="no target uses"):
+        ft.Params.create(scene, ft.Free(lambda s: s.camera.eye), cameras=[other])
+
+
+def test_a_custom_tree_with_build():
+    tree = {"scene": scene_from_spec(sf.with_overrides(sf.default_scene(), width=8,
+                                                       height=8))[0],
+            "lift": jnp.asarray(0.0)}
+    params = ft.Params.create(tree, ft.Free(lambda t: t["lift"]), build=_lifted)
+    assert params.names == ("lift",)
+    s = params.scene_at(jnp.array([0.25]))
+    np.testing.assert_allclose(s.model[1, 3] - tree["scene"].model[1, 3], 0.25)
+
+
+def _lifted(tree):
+    return dataclasses.replace(tree["scene"], model=tree["scene"].model.at[1, 3].add(
+        tree["lift"]))
