@@ -36,11 +36,12 @@ def params_for(spec: sf.SceneSpec, free: str, *, dtype=None, cameras=None):
 
 @functools.lru_cache(maxsize=None)
 def light_problem(size: int = 32):
-    """`(params, objective)`: the built-in scene in hard mode, float32, `size`², free = the
+    """`(params, objective)`: the built-in scene in hard mode, JAX's default float (float64 in
+    the tests), `size`², free = the
     ambient intensity and the point light's position and intensity (5 values); the target
     is a black RGB placeholder (replace it with `objective.with_targets`)."""
-    params, settings, _ = params_for(default_spec(size, "hard"), "light", dtype=jnp.float32)
-    objective = ft.Objective.create(params, [np.zeros((size, size, 3), np.float32)], settings)
+    params, settings, _ = params_for(default_spec(size, "hard"), "light")
+    objective = ft.Objective.create(params, [np.zeros((size, size, 3))], settings)
     return params, objective
 
 

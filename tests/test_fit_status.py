@@ -23,52 +23,52 @@ from helpers import light_problem
 
 @pytest.fixture(scope="module")
 def problem():
-    space, objective = light_problem()
-    y_true = np.full(space.size, 0.1)
+    params, objective = light_problem()
+    y_true = np.full(params.size, 0.1)
     target = ft.render_views(objective, y_true)[0][..., :3]
-    return space, objective.with_targets([target]), y_true
+    return params, objective.with_targets([target]), y_true
 
 
-def _fit(objective, space, **kw):
-    options = dict(solver="lm", steps=30, y0=np.zeros(space.size), patience=30,
+def _fit(objective, params, **kw):
+    options = dict(solver="lm", steps=30, y0=np.zeros(params.size), patience=30,
                    frame_every=0, progress=False, uncertainty=False, rtol=1e-10, atol=1e-12)
     options.update(kw)
-    return ft.fit(objective, **options)
+    return ft.fit_objective(objective, **options)
 
 
 def test_a_converged_fit_says_so(problem):
-    space, objective, _ = problem
-    result = _fit(objective, space, loss_rtol=1e-12)
+    params, objective, _ = problem
+    result = _fit(objective, params, loss_rtol=1e-12)
     assert result.converged and result.stopped in driver.SUCCESS
 
 
 def test_too_few_steps_is_not_convergence(problem):
-    space, objective, _ = problem
-    result = _fit(objective, space, steps=2)
+    params, objective, _ = problem
+    result = _fit(objective, params, steps=2)
     assert result.stopped == "max_steps" and not result.converged
     assert result.loss < result.initial_loss  # the best point so far is kept
 
 
 def test_a_nan_target_is_an_error_not_a_converged_fit(problem):
-    space, objective, _ = problem
+    params, objective, _ = problem
     target = np.asarray(objective.targets[0].rgb).copy()
     target[3, 4, 1] = np.nan
     with pytest.raises(FloatingPointError, match="not finite"):
-        _fit(objective.with_targets([target]), space)
+        _fit(objective.with_targets([target]), params)
 
 
 def test_the_driver_stops_on_a_non_finite_loss(problem):
-    space, objective, _ = problem
+    params, objective, _ = problem
     bad = objective.with_targets([np.full(np.shape(objective.targets[0].rgb), np.nan,
                                           np.float32)])
-    run = driver.run(bad, ft.solvers.make_solver("lm"), np.zeros(space.size), max_steps=5,
+    run = driver.run(bad, ft.solvers.make_solver("lm"), np.zeros(params.size), max_steps=5,
                      progress=False, frame_every=0)
     assert run.stopped == "nan" and run.losses == [] and run.steps == 1
-    np.testing.assert_array_equal(run.y, np.zeros(space.size))  # nothing better was seen
+    np.testing.assert_array_equal(run.y, np.zeros(params.size))  # nothing better was seen
 
 
 def test_ctrl_c_stops_within_a_step_and_keeps_the_best_values(problem):
-    space, objective, y_true = problem
+    params, objective, y_true = problem
     main = threading.current_thread() is threading.main_thread()
     before = signal.getsignal(signal.SIGINT)
 
@@ -79,7 +79,7 @@ def test_ctrl_c_stops_within_a_step_and_keeps_the_best_values(problem):
             else:  # what that handler does, where signals cannot be handled
                 _interrupt.request()
 
-    result = _fit(objective, space, callback=interrupt)
+    result = _fit(objective, params, callback=interrupt)
     assert result.stopped == "interrupted" and not result.converged
     assert result.steps == 2 and len(result.losses) == 2
     assert result.loss <= min(result.losses)
@@ -87,13 +87,13 @@ def test_ctrl_c_stops_within_a_step_and_keeps_the_best_values(problem):
     if not main:
         _interrupt.clear()  # (the handler's block clears it on exit)
     assert not driver.interrupted()
-    again = _fit(objective, space, loss_rtol=1e-12)
+    again = _fit(objective, params, loss_rtol=1e-12)
     assert again.converged  # a new fit starts with the request cleared
 
 
 def test_the_same_seed_gives_the_same_fit(problem):
-    space, objective, _ = problem
-    runs = [_fit(objective, space, steps=4, starts=3, start_steps=2, seed=seed, spread=0.2)
+    params, objective, _ = problem
+    runs = [_fit(objective, params, steps=4, starts=3, start_steps=2, seed=seed, spread=0.2)
             for seed in (7, 7, 8)]
     np.testing.assert_array_equal(runs[0].y, runs[1].y)
     np.testing.assert_array_equal(runs[0].start_losses, runs[1].start_losses)
@@ -101,11 +101,11 @@ def test_the_same_seed_gives_the_same_fit(problem):
 
 
 def test_ctrl_c_before_the_first_step_returns_the_start_as_the_best_values(problem):
-    space, objective, _ = problem
+    params, objective, _ = problem
     with _interrupt.deferred():
         _interrupt.request()  # e.g. pressed while the step compiled
-        result = _fit(objective, space)
+        result = _fit(objective, params)
         assert not _interrupt.requested()  # honoured by the fit, so the caller can write
     assert result.stopped == "interrupted" and result.steps == 0 and not result.converged
-    np.testing.assert_array_equal(result.y, np.zeros(space.size))
+    np.testing.assert_array_equal(result.y, np.zeros(params.size))
     assert result.loss == result.initial_loss and result.losses == []

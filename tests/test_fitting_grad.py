@@ -11,6 +11,7 @@ from jax.test_util import check_grads
 
 import diffrast as dr
 import fitting as ft
+from helpers import params_for
 from diffrast import scene_file as sf
 
 
@@ -36,13 +37,12 @@ def tiny():
         transform=sf.TransformSpec(scale=(1.0, 0.8, 0.6), rotation=(1.0, 2.0, 0.5, 25.0)),
         camera=sf.CameraSpec(eye=(0.5, 0.8, 3.0), fov_y=50.0, width=16, height=16),
         render=sf.RenderSpec(mode="soft", sigma=2e-3, gamma=5e-2))
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, "pose,light[1].position,light.intensity,material")
+    params, _, base = params_for(spec, "pose,light[1].position,light.intensity,material", dtype=jnp.float64)
     settings = dr.RenderSettings(mode="soft", shading="phong", sigma=2e-3, gamma=5e-2)
     rng = np.random.default_rng(0)
-    objective = ft.Objective.create(space, [rng.uniform(size=(16, 16, 4))], settings,
+    objective = ft.Objective.create(params, [rng.uniform(size=(16, 16, 4))], settings,
                                     margin=2.0)
-    y = jnp.asarray(rng.standard_normal(space.size) * 0.02)
+    y = jnp.asarray(rng.standard_normal(params.size) * 0.02)
     return objective, y
 
 
@@ -58,7 +58,7 @@ def test_residual_function_gradients_soft_mode(tiny):
 def test_lsq_fn_has_the_same_linearisation(tiny):
     objective, y = tiny
     # The custom JVP does not depend on the render mode: hard mode compiles faster.
-    objective = ft.Objective.create(objective.space, objective.targets,
+    objective = ft.Objective.create(objective.params, objective.targets,
                                     dr.RenderSettings(mode="hard", shading="phong"))
     t = jnp.asarray(np.random.default_rng(1).standard_normal(y.shape))
     (r1, _), (t1, _) = jax.jvp(lambda y: ft.objective.lsq_fn(y, objective), (y,), (t,))

@@ -211,7 +211,7 @@ def test_equal_selections_have_equal_static_parts(scene):
 
 @pytest.mark.parametrize("where, message", [
     (lambda s: s.camera.view, "computed value"),
-    (lambda s: s.mesh.colors, "picks None"),
+    (lambda s: s.mesh.texture, "picks None"),
     (lambda s: s.mesh.faces, "not a float array"),
     (lambda s: s.lights, "one array leaf"),
 ])

@@ -14,6 +14,7 @@ import pytest
 
 import diffrast as dr
 import fitting as ft
+from helpers import params_for
 from diffrast import scene_file as sf
 
 SIZE = 48
@@ -24,39 +25,38 @@ FREE = "pose,light[1].position,material"
 @pytest.fixture(scope="module")
 def problem():
     spec = sf.with_overrides(sf.default_scene(), width=SIZE, height=SIZE, mode="soft")
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, FREE)
-    pose0 = np.asarray(base.pose)
-    initial = {"pose": ft.synthetic.perturb_pose(pose0, 20.0, axis=(0.6, -0.5, 0.62),
+    params, _, base = params_for(spec, FREE, dtype=jnp.float64)
+    pose0 = np.asarray(base.model)
+    initial = {"model": ft.synthetic.perturb_pose(pose0, 20.0, axis=(0.6, -0.5, 0.62),
                                                  shift=0.10 * OBJECT_SIZE * np.array(
                                                      [0.7, -0.5, 0.5]) / math.sqrt(0.99)),
-               "light[1].position": np.array([2.2, 3.4, 3.9]),
+               "lights[1].position": np.array([2.2, 3.4, 3.9]),
                "material.ka": 0.2, "material.kd": 0.5, "material.ks": 0.25,
                "material.shininess": 16.0}
-    y_init = np.asarray(space.inverse(initial))
+    y_init = np.asarray(params.inverse(initial))
     settings = dr.RenderSettings(mode="soft", shading="phong", sigma=1e-4, gamma=1e-3)
-    objective = ft.Objective.create(space, [np.zeros((SIZE, SIZE, 3))], settings,
-                                    y=np.stack([space.y0(), y_init]))
-    target = ft.synthesize(objective, "lm", space.y0())[0][..., :3]  # truth: y = 0
-    return space, objective.with_targets([target]), y_init, target
+    objective = ft.Objective.create(params, [np.zeros((SIZE, SIZE, 3))], settings,
+                                    y=np.stack([params.y0(), y_init]))
+    target = ft.synthesize(objective, "lm", params.y0())[0][..., :3]  # truth: y = 0
+    return params, objective.with_targets([target]), y_init, target
 
 
-def _errors(space, y, y_true):
-    v, t = space.values(jnp.asarray(y)), space.values(jnp.asarray(y_true))
-    deg, dist = ft.synthetic.pose_error(v["pose"], t["pose"])
-    light = float(np.linalg.norm(np.asarray(v["light[1].position"] - t["light[1].position"])))
+def _errors(params, y, y_true):
+    v, t = params.values(jnp.asarray(y)), params.values(jnp.asarray(y_true))
+    deg, dist = ft.synthetic.pose_error(v["model"], t["model"])
+    light = float(np.linalg.norm(np.asarray(v["lights[1].position"] - t["lights[1].position"])))
     material = {k: abs(float(v[k] - t[k])) / float(t[k])
                 for k in ("material.ka", "material.kd", "material.ks", "material.shininess")}
     return deg, dist, light, material
 
 
 def test_noise_free_recovery_of_pose_light_and_material(problem):
-    space, objective, y_init, _ = problem
-    deg0, dist0, light0, _ = _errors(space, y_init, space.y0())
+    params, objective, y_init, _ = problem
+    deg0, dist0, light0, _ = _errors(params, y_init, params.y0())
     assert deg0 == pytest.approx(20.0) and dist0 == pytest.approx(0.19, rel=1e-6)
-    result = ft.fit(objective, solver="lm", steps=40, y0=y_init, patience=6, loss_rtol=1e-14,
+    result = ft.fit_objective(objective, solver="lm", steps=40, y0=y_init, patience=6, loss_rtol=1e-14,
                     uncertainty=False, progress=False)
-    deg, dist, light, material = _errors(space, result.y, space.y0())
+    deg, dist, light, material = _errors(params, result.y, params.y0())
     assert deg < 0.1, f"rotation error {deg} deg"
     assert dist < 1e-3 * OBJECT_SIZE, f"translation error {dist}"
     assert light < 1e-3 * OBJECT_SIZE, f"light position error {light}"
@@ -67,15 +67,15 @@ def test_noise_free_recovery_of_pose_light_and_material(problem):
 
 
 def test_errors_with_pixel_noise_are_within_three_standard_errors(problem):
-    space, objective, _, target = problem
+    params, objective, _, target = problem
     noisy = ft.synthetic.add_noise(target, 0.01, seed=3)
-    result = ft.fit(objective.with_targets([noisy]), solver="lm", steps=12, patience=3,
+    result = ft.fit_objective(objective.with_targets([noisy]), solver="lm", steps=12, patience=3,
                     progress=False)  # start at the truth: the noisy optimum is close to it
     unc = result.uncertainty
-    assert unc.rank == space.size
+    assert unc.rank == params.size
     assert unc.s2 == pytest.approx(1e-4, rel=0.05)  # s² estimates the pixel noise variance
     err = np.asarray(list(result.values().values())) - np.asarray(
-        list(result.values(np.zeros(space.size)).values()))
+        list(result.values(np.zeros(params.size)).values()))
     z = err / unc.stderr
     assert np.all(np.isfinite(unc.stderr)) and np.all(unc.stderr > 0)
     assert np.all(np.abs(z) < 3), dict(zip(unc.labels, np.round(z, 2)))
@@ -83,10 +83,10 @@ def test_errors_with_pixel_noise_are_within_three_standard_errors(problem):
 
 
 def test_steps_and_annealing_do_not_recompile(problem):
-    space, objective, y_init, _ = problem
-    ft.fit(objective, steps=2, y0=y_init, uncertainty=False, progress=False)
+    params, objective, y_init, _ = problem
+    ft.fit_objective(objective, steps=2, y0=y_init, uncertainty=False, progress=False)
     before = ft.trace_count()
     schedule = [(1e-4, 1e-3, 2), (5e-5, 3e-4, 2)]  # σ, γ are array leaves
-    result = ft.fit(objective, schedule=schedule, y0=y_init, uncertainty=False, progress=False)
+    result = ft.fit_objective(objective, schedule=schedule, y0=y_init, uncertainty=False, progress=False)
     assert ft.trace_count() == before
     assert result.stage_ends == [2, 4] and len(result.losses) == 4

@@ -6,6 +6,9 @@ import pytest
 
 import diffrast as dr
 import fitting as ft
+from fitting.app.outputs import write_outputs
+from fitting.app.scenes import settings_from_spec
+from helpers import params_for
 from diffrast import scene_file as sf
 
 SIZE = 32
@@ -15,24 +18,23 @@ FREE = "light[1].position,material"
 @pytest.fixture(scope="module")
 def problem():
     spec = sf.with_overrides(sf.default_scene(), width=SIZE, height=SIZE, mode="hard")
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, FREE)
-    y_init = np.asarray(space.inverse({
-        "light[1].position": np.array([2.4, 4.6, 3.5]), "material.ka": 0.15,
+    params, _, base = params_for(spec, FREE, dtype=jnp.float64)
+    y_init = np.asarray(params.inverse({
+        "lights[1].position": np.array([2.4, 4.6, 3.5]), "material.ka": 0.15,
         "material.kd": 0.55, "material.ks": 0.3, "material.shininess": 24.0}))
     settings = dr.RenderSettings(mode="hard", shading="phong")
-    objective = ft.Objective.create(space, [np.zeros((SIZE, SIZE, 3))], settings,
-                                    y=np.stack([space.y0(), y_init]))
-    target = ft.synthesize(objective, "lm", space.y0())[0][..., :3]
-    return space, objective.with_targets([target]), y_init, target
+    objective = ft.Objective.create(params, [np.zeros((SIZE, SIZE, 3))], settings,
+                                    y=np.stack([params.y0(), y_init]))
+    target = ft.synthesize(objective, "lm", params.y0())[0][..., :3]
+    return params, objective.with_targets([target]), y_init, target
 
 
 def test_lm_recovers_light_position_and_material_in_hard_mode(problem):
-    space, objective, y_init, _ = problem
-    result = ft.fit(objective, solver="lm", steps=30, y0=y_init, patience=6, loss_rtol=1e-16,
+    params, objective, y_init, _ = problem
+    result = ft.fit_objective(objective, solver="lm", steps=30, y0=y_init, patience=6, loss_rtol=1e-16,
                     uncertainty=False, progress=False)
-    got, true = result.values(), result.values(np.zeros(space.size))
-    light = np.linalg.norm([got[f"light[1].position[{i}]"] - true[f"light[1].position[{i}]"]
+    got, true = result.values(), result.values(np.zeros(params.size))
+    light = np.linalg.norm([got[f"lights[1].position[{i}]"] - true[f"lights[1].position[{i}]"]
                             for i in range(3)])
     assert light < 1e-3 * 1.9
     for k in ("material.ka", "material.kd", "material.ks", "material.shininess"):
@@ -43,7 +45,7 @@ def test_lm_recovers_light_position_and_material_in_hard_mode(problem):
     ("gn", 8, 1e-4), ("dogleg", 10, 1e-4), ("bfgs", 25, 0.2), ("adam", 30, 0.5)])
 def test_every_solver_reduces_the_loss(problem, solver, steps, factor):
     _, objective, y_init, _ = problem
-    result = ft.fit(objective, solver=solver, steps=steps, y0=y_init, patience=steps,
+    result = ft.fit_objective(objective, solver=solver, steps=steps, y0=y_init, patience=steps,
                     learning_rate=0.05, uncertainty=False, progress=False)
     assert result.solver == solver
     assert np.isfinite(result.loss)
@@ -51,29 +53,29 @@ def test_every_solver_reduces_the_loss(problem, solver, steps, factor):
 
 
 def test_huber_resists_outliers(problem):
-    space, objective, _, target = problem
+    params, objective, _, target = problem
     rng = np.random.default_rng(0)
     corrupted = np.array(target)
     bad = rng.random(corrupted.shape[:2]) < 0.03
     corrupted[bad] = rng.random((int(bad.sum()), 3))
-    y0 = np.zeros(space.size)
+    y0 = np.zeros(params.size)
 
     def error(obj):
-        r = ft.fit(obj, solver="lm", steps=12, patience=4, uncertainty=False, progress=False)
+        r = ft.fit_objective(obj, solver="lm", steps=12, patience=4, uncertainty=False, progress=False)
         return max(abs(a - b) for a, b in zip(r.values().values(), r.values(y0).values()))
 
-    huber = ft.Objective(objective.space, objective.with_targets([corrupted]).targets,
+    huber = ft.Objective(objective.params, objective.with_targets([corrupted]).targets,
                          objective.settings, ft.LossConfig(robust="huber", robust_scale=0.02,
                                                            dtype=jnp.float64))
     assert error(huber) < 0.5 * error(objective.with_targets([corrupted]))
 
 
 def test_multistart_keeps_the_best_start(problem):
-    space, objective, y_init, _ = problem
+    params, objective, y_init, _ = problem
     rng = np.random.default_rng(0)
-    starts = np.stack([y_init, np.zeros(space.size),
-                       y_init + 0.05 * rng.standard_normal(space.size)])
-    result = ft.fit(objective, starts=starts, start_steps=2, steps=2, uncertainty=False,
+    starts = np.stack([y_init, np.zeros(params.size),
+                       y_init + 0.05 * rng.standard_normal(params.size)])
+    result = ft.fit_objective(objective, starts=starts, start_steps=2, steps=2, uncertainty=False,
                     progress=False)
     assert result.start_losses.shape == (3,)
     assert int(np.argmin(result.start_losses)) == 1  # the start at the truth wins
@@ -84,9 +86,9 @@ def test_multistart_keeps_the_best_start(problem):
 
 def test_random_starts_are_seeded(problem):
     _, objective, y_init, _ = problem
-    a = ft.fit(objective, starts=2, seed=5, start_steps=1, steps=1, y0=y_init,
+    a = ft.fit_objective(objective, starts=2, seed=5, start_steps=1, steps=1, y0=y_init,
                uncertainty=False, progress=False)
-    b = ft.fit(objective, starts=2, seed=5, start_steps=1, steps=1, y0=y_init,
+    b = ft.fit_objective(objective, starts=2, seed=5, start_steps=1, steps=1, y0=y_init,
                uncertainty=False, progress=False)
     np.testing.assert_array_equal(a.start_losses, b.start_losses)
 
@@ -102,19 +104,18 @@ def test_per_vertex_colours_with_adam(tmp_path):
     spec = sf.SceneSpec(mesh=sf.MeshSpec(builtin="icosphere", subdivisions=1),
                         camera=sf.CameraSpec(eye=(0.0, 0.5, 3.0), width=20, height=20),
                         render=sf.RenderSpec(mode="hard", shading="gouraud"))
-    base = ft.SceneBase.from_spec(spec, dtype=jnp.float64)
-    space = ft.ParamSpace.create(base, "colors")
-    assert space.size == 3 * base.mesh.vertices.shape[0]
+    params, _, base = params_for(spec, "colors", dtype=jnp.float64)
+    assert params.size == 3 * base.mesh.vertices.shape[0]
     rng = np.random.default_rng(0)
-    y_true = rng.standard_normal(space.size)
-    objective = ft.Objective.create(space, [np.zeros((20, 20, 3))],
-                                    ft.settings_from_spec(spec, dtype=jnp.float64))
+    y_true = rng.standard_normal(params.size)
+    objective = ft.Objective.create(params, [np.zeros((20, 20, 3))],
+                                    settings_from_spec(spec, dtype=jnp.float64))
     target = ft.synthesize(objective, "adam", y_true)[0][..., :3]
     objective = objective.with_targets([target])
-    result = ft.fit(objective, solver="adam", steps=60, learning_rate=0.1, patience=60,
+    result = ft.fit_objective(objective, solver="adam", steps=60, learning_rate=0.1, patience=60,
                     uncertainty=False, progress=False)
     assert result.loss < 0.1 * result.initial_loss
-    paths = ft.outputs.write_outputs(tmp_path, result, spec, [target])
+    paths = write_outputs(tmp_path, result, spec, [target])
     fitted = sf.load_scene_file(paths["scene"])
     assert fitted.mesh.path is not None and fitted.mesh.path.endswith("fitted_mesh.ply")
     mesh = dr.load_mesh(fitted.mesh.path)

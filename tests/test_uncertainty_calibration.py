@@ -29,13 +29,13 @@ def _target(image, kind, rng):
 
 @pytest.mark.slow
 def test_standard_errors_are_calibrated_for_quantised_and_noisy_targets():
-    space, objective = light_problem()
+    params, objective = light_problem()
     ratios = {"8-bit": [], "16-bit": [], "noisy 8-bit": []}
     seed, fits = 0, 0
     while fits < SEEDS:
         rng = np.random.default_rng(seed)
         seed += 1
-        y_true = rng.normal(0, 0.15, space.size)
+        y_true = rng.normal(0, 0.15, params.size)
         image = ft.render_views(objective, y_true)[0][..., :3]
         if image.max() >= 0.999:  # saturated pixels (clipped by the renderer): another seed
             continue
@@ -43,8 +43,8 @@ def test_standard_errors_are_calibrated_for_quantised_and_noisy_targets():
         for kind in ratios:
             target = _target(image, kind, rng)
             assert round(1 / float(target.step)) == (65535 if kind == "16-bit" else 255)
-            result = ft.fit(objective.with_targets([target]), solver="lm", steps=30,
-                            y0=y_true + rng.normal(0, 0.05, space.size), rtol=1e-10,
+            result = ft.fit_objective(objective.with_targets([target]), solver="lm", steps=30,
+                            y0=y_true + rng.normal(0, 0.05, params.size), rtol=1e-10,
                             atol=1e-12, patience=30, frame_every=0, progress=False)
             truth = result.values(y_true)
             err = np.array([result.values()[k] - truth[k] for k in truth])
