@@ -1,18 +1,17 @@
-"""Recover the wheel angle and frame position of the lecture's bicycle (a scene graph).
+"""Recover the wheel angle and frame position of the scene-graph bicycle (`diffrast.bicycle`).
 
 The bicycle is `diffrast.bicycle(wheel_angle, frame_position)`: a root node translated by the
 frame position, two wheels rotated about their hubs, and the frame. Its two parameters are
-*custom* free parameters of the fit; a hook rebuilds the mesh with `diffrast.flatten` from
-them at every evaluation, so gradients flow through the scene graph's matrices. The crossed
-wheels here have a single thick spoke, so the angle is visible at low resolution and has no
-symmetry (the lecture's crossed spokes repeat every 90°).
+free leaves of the fit's tree `{"scene", "wheel_angle", "frame_position"}`; `build` rebuilds
+the mesh with `diffrast.flatten` from them at every evaluation, so gradients flow through the
+scene graph's matrices. The wheels here have a single thick spoke, so the angle is visible at
+low resolution and has no symmetry (the default crossed spokes repeat every 90°).
 
     python examples/bicycle.py [--quick] [-o OUTDIR]
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import time
@@ -22,7 +21,8 @@ import numpy as np
 
 import diffrast as dr
 import fitting as ft
-from diffrast import scene_file as sf
+from common import parse_args
+from fitting.app.outputs import write_outputs
 
 ANGLE_TRUE, POSITION_TRUE = 0.5, (0.05, 0.0, -0.1)
 ANGLE_INIT, POSITION_INIT = 0.2, (-0.05, 0.05, 0.0)
@@ -32,7 +32,7 @@ WHEEL_RADIUS = 0.35
 @functools.cache
 def one_spoke_wheel() -> dr.Mesh:
     """A dark tyre (torus, axle along z) with one thick yellow spoke from the hub along +x:
-    unlike the lecture's crossed spokes, it makes the wheel angle unique. Built once, outside
+    unlike the default crossed spokes, it makes the wheel angle unique. Built once, outside
     any trace (the hook then closes over concrete arrays)."""
     tyre = dr.torus(WHEEL_RADIUS, 0.05, 64, 8)
     tyre = dataclasses.replace(tyre, colors=jnp.full(tyre.vertices.shape, 0.15, jnp.float32))
@@ -49,56 +49,45 @@ def bike(angle, position) -> dr.Mesh:
                                  wheel_mesh=one_spoke_wheel()))
 
 
-def bike_hook(scene: dr.Scene, values: dict) -> dr.Scene:
-    """Rebuild the mesh from the scene-graph parameters (module level: a static hook)."""
-    mesh = bike(values["bike.wheel_angle"], values["bike.frame_position"])
-    return dataclasses.replace(scene, mesh=mesh)
+def bike_scene(tree: dict) -> dr.Scene:
+    """The fit's tree → its scene: the mesh rebuilt from the scene-graph parameters (a
+    module-level function: `build` is static)."""
+    mesh = bike(tree["wheel_angle"], tree["frame_position"])
+    return dataclasses.replace(tree["scene"], mesh=mesh)
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small image, few steps")
-    parser.add_argument("-o", "--output", default="examples-out/bicycle")
-    args = parser.parse_args(argv)
+    args = parse_args(__doc__, "examples-out/bicycle", argv)
     start = time.perf_counter()
     size, steps = (48, 15) if args.quick else (96, 40)
-
-    spec = sf.SceneSpec(
-        mesh=sf.MeshSpec(builtin="cube"),  # replaced by the hook
-        camera=sf.CameraSpec(eye=(1.1, 1.2, 2.3), target=(0.0, 0.35, 0.0), fov_y=42.0,
-                             width=size, height=size),
-        lights=(sf.LightSpec(type="ambient", intensity=0.35),
-                sf.LightSpec(type="point", position=(2.0, 3.0, 3.0), intensity=0.9,
-                             attenuation=(1.0, 0.0, 0.0))),
-        render=sf.RenderSpec(mode="soft", shading="phong", sigma=3e-4, gamma=1e-3,
-                             background=(1.0, 1.0, 1.0), cull_backfaces=True))
-    base = ft.SceneBase.from_spec(spec)
     one_spoke_wheel()  # build the wheel once, before any tracing
-    base = dataclasses.replace(base, mesh=bike(ANGLE_INIT, POSITION_INIT))
-    custom = {"bike.wheel_angle": ft.Additive(jnp.asarray(ANGLE_INIT)),
-              "bike.frame_position": ft.Additive(jnp.asarray(POSITION_INIT))}
-    space = ft.ParamSpace.create(base, "bike.wheel_angle,bike.frame_position", custom=custom,
-                                 hook=bike_hook)
-    y_true = np.asarray(space.inverse({"bike.wheel_angle": jnp.asarray(ANGLE_TRUE),
-                                       "bike.frame_position": jnp.asarray(POSITION_TRUE)}))
-
-    settings = ft.settings_from_spec(spec)
+    camera = dr.PerspectiveCamera((1.1, 1.2, 2.3), (0.0, 0.35, 0.0), fov_y=42.0, width=size,
+                                  height=size)
+    lights = (dr.AmbientLight(intensity=0.35), dr.PointLight((2.0, 3.0, 3.0), intensity=0.9))
+    scene = dr.Scene(bike(ANGLE_INIT, POSITION_INIT), camera, lights, dr.Material())
+    settings = dr.RenderSettings(mode="soft", shading="phong", sigma=3e-4, gamma=1e-3,
+                                 background=(1.0, 1.0, 1.0), cull_backfaces=True)
+    true = {"scene": scene, "wheel_angle": jnp.asarray(ANGLE_TRUE),
+            "frame_position": jnp.asarray(POSITION_TRUE)}
     # fade=True: continuous colours at the silhouettes of the thin bars against the white
-    # background (see fitting.LossConfig); the target is formed the same way below.
-    objective = ft.Objective.create(space, None, settings, y=np.stack([space.y0(), y_true]),
-                                    pyramid_levels=3, fade=True)
-    targets = ft.synthesize(objective, "lm", y_true)
-    objective = objective.with_targets(targets)
-    result = ft.fit(objective, solver="lm", steps=steps, patience=4,
+    # background (see fitting.LossConfig); the target is formed the same way.
+    loss = ft.LossConfig(pyramid_levels=3, fade=True)
+    out = dr.render(bike_scene(true), settings)
+    target = ft.Target(ft.losses.fade_to_background(out.rgb, out.alpha, settings.background))
+
+    initial = dict(true, wheel_angle=jnp.asarray(ANGLE_INIT),
+                   frame_position=jnp.asarray(POSITION_INIT))
+    free = [ft.Free(lambda t: t["wheel_angle"]), ft.Free(lambda t: t["frame_position"])]
+    result = ft.fit(initial, [target], free, ft.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8),
+                    settings=settings, loss=loss, build=bike_scene, steps=steps, patience=4,
                     uncertainty=not args.quick)
 
-    values, truth = result.values(), result.values(y_true)
-    for k in values:
-        print(f"{k:<24} true {truth[k]: .4f}  initial {result.initial_values()[k]: .4f}  "
-              f"fitted {values[k]: .6f}")
-    err = max(abs(values[k] - truth[k]) for k in values)
+    truth, err = result.params.read(true), 0.0
+    for name, est in result.estimates.items():
+        err = max(err, float(np.max(np.abs(est.value - np.asarray(truth[name])))))
+        print(f"{name:<16} true {np.asarray(truth[name])}  fitted {est.value}")
     print(f"{result.steps} steps ({result.stopped}); max error {err:.2e}")
-    ft.outputs.write_outputs(args.output, result, spec, targets)
+    write_outputs(args.output, result, [target])
     print(f"wrote {args.output}/ in {time.perf_counter() - start:.1f} s")
     return 0 if err < 1e-2 else 1
 

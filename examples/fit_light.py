@@ -1,7 +1,7 @@
 """Recover the lights of a scene (ambient intensity, point-light position and intensity).
 
 Geometry and material are known; the target is rendered in hard mode (shading gradients are
-all a light fit needs). Positions are additive, intensities on a log scale. Prints each
+all a light fit needs). The position is additive, the intensities on a log scale. Prints each
 value with its standard error from JᵀJ at the optimum.
 
     python examples/fit_light.py [--quick] [-o OUTDIR]
@@ -9,49 +9,48 @@ value with its standard error from JᵀJ at the optimum.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
 
 import numpy as np
 
+import diffrast as dr
 import fitting as ft
-from diffrast import scene_file as sf
+from common import built_in_scene, parse_args, render_target
+from fitting.app.outputs import write_outputs
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small image, few steps")
-    parser.add_argument("-o", "--output", default="examples-out/fit_light", help="output folder")
-    args = parser.parse_args(argv)
+    args = parse_args(__doc__, "examples-out/fit_light", argv)
     start = time.perf_counter()
     size, steps = (32, 12) if args.quick else (96, 30)
+    scene = built_in_scene(size)
+    ambient, point = scene.lights
+    true = dataclasses.replace(scene, lights=(ambient, dataclasses.replace(
+        point, position=np.array([2.0, 2.5, 2.5], np.float32))))
+    settings = dr.RenderSettings(mode="hard")
+    target = render_target(true, settings)
 
-    spec = sf.with_overrides(sf.default_scene(), width=size, height=size, mode="hard")
-    lights = list(spec.lights)
-    lights[1] = dataclasses.replace(lights[1], position=(2.0, 2.5, 2.5))
-    true = dataclasses.replace(spec, lights=tuple(lights))
-    base = ft.SceneBase.from_spec(true)
-    space = ft.ParamSpace.create(base, "light")
-    guess = {"light[0].intensity": 0.4, "light[1].position": np.array([1.0, 3.0, 3.5]),
-             "light[1].intensity": 0.7}
-    y_init = np.asarray(space.inverse(guess))
+    initial = dataclasses.replace(true, lights=(
+        dataclasses.replace(ambient, intensity=np.float32(0.4)),
+        dataclasses.replace(point, position=np.array([1.0, 3.0, 3.5], np.float32),
+                            intensity=np.float32(0.7))))
+    free = [ft.Free(lambda s: s.lights[0].intensity, ft.LogScale),
+            ft.Free(lambda s: s.lights[1].position),
+            ft.Free(lambda s: s.lights[1].intensity, ft.LogScale)]
+    result = ft.fit(initial, [target], free, ft.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8),
+                    settings=settings, steps=steps, patience=4)
 
-    settings = ft.settings_from_spec(true)
-    objective = ft.Objective.create(space, None, settings, y=np.stack([space.y0(), y_init]))
-    targets = ft.synthesize(objective, "lm", space.y0())
-    objective = objective.with_targets(targets)
-    result = ft.fit(objective, solver="lm", steps=steps, y0=y_init, patience=4,
-                    uncertainty=True)
-
-    truth = result.values(np.zeros(space.size))
-    print(f"{'parameter':<22}{'true':>9}{'initial':>9}{'fitted':>12}{'std err':>10}")
-    for label, value in result.values().items():
-        print(f"{label:<22}{truth[label]:>9.4g}{result.initial_values()[label]:>9.4g}"
-              f"{value:>12.6g}{result.stderr()[label]:>10.1e}")
-    err = max(abs(result.values()[k] - truth[k]) for k in truth)
+    truth = result.params.read(true)
+    print(f"{'parameter':<22}{'true':>24}{'fitted':>26}{'std err':>24}")
+    err = 0.0
+    for name, est in result.estimates.items():
+        err = max(err, float(np.max(np.abs(est.value - np.asarray(truth[name])))))
+        print(f"{name:<22}{np.array2string(np.asarray(truth[name]), precision=4):>24}"
+              f"{np.array2string(est.value, precision=6):>26}"
+              f"{np.array2string(est.stderr, precision=1):>24}")
     print(f"{result.steps} steps ({result.stopped}); max error {err:.2e}")
-    ft.outputs.write_outputs(args.output, result, true, targets)
+    write_outputs(args.output, result, [target])
     print(f"wrote {args.output}/ in {time.perf_counter() - start:.1f} s")
     return 0 if err < 1e-2 else 1
 

@@ -1,63 +1,74 @@
 """Recover the Phong material (ka, kd, ks, shininess) of the built-in object.
 
 ka, kd, ks live in (0, 1) through a logit, the shininess on a log scale. The target is
-rendered in hard mode; `--solver` picks any of lm, gn, dogleg, bfgs, adam, and `--robust`
-a Huber or Cauchy loss (try `--outliers` to paint a few wrong pixels into the target).
+rendered in hard mode. `--solver` picks Levenberg–Marquardt (`lm`), Gauss–Newton, dogleg,
+BFGS or Adam (an optax optimiser, passed to `fitting.fit` as is), and `--robust` a Huber or
+Cauchy loss (try `--outliers` to paint a few wrong pixels into the target).
 
     python examples/fit_material.py [--quick] [--solver lm] [--robust l2] [--outliers]
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import time
 
 import numpy as np
+import optax
+import optimistix as optx
 
+import diffrast as dr
 import fitting as ft
-from diffrast import scene_file as sf
+from common import built_in_scene, parse_args, render_target
+from fitting.app.outputs import write_outputs
+
+SOLVERS = {"lm": lambda: ft.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8),
+           "gn": lambda: optx.GaussNewton(rtol=1e-6, atol=1e-8),
+           "dogleg": lambda: ft.solvers.Dogleg(rtol=1e-6, atol=1e-8),
+           "bfgs": lambda: optx.BFGS(rtol=1e-6, atol=1e-8),
+           "adam": lambda: optax.adam(0.05)}
+
+
+def _options(p):
+    p.add_argument("--solver", choices=tuple(SOLVERS), default="lm")
+    p.add_argument("--robust", choices=("l2", "huber", "cauchy"), default="l2")
+    p.add_argument("--outliers", action="store_true", help="corrupt 2 % of the pixels")
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small image, few steps")
-    parser.add_argument("--solver", choices=ft.SOLVERS, default="lm")
-    parser.add_argument("--robust", choices=("l2", "huber", "cauchy"), default="l2")
-    parser.add_argument("--outliers", action="store_true", help="corrupt 2 % of the pixels")
-    parser.add_argument("-o", "--output", default="examples-out/fit_material")
-    args = parser.parse_args(argv)
+    args = parse_args(__doc__, "examples-out/fit_material", argv, _options)
     start = time.perf_counter()
     size = 32 if args.quick else 96
     steps = (12 if args.quick else 30) if args.solver in ("lm", "gn", "dogleg") else (
         40 if args.quick else 300)
-
-    true = sf.with_overrides(sf.default_scene(), width=size, height=size, mode="hard")
-    base = ft.SceneBase.from_spec(true)
-    space = ft.ParamSpace.create(base, "material")
-    y_init = np.asarray(space.inverse({"material.ka": 0.25, "material.kd": 0.45,
-                                       "material.ks": 0.15, "material.shininess": 12.0}))
-
-    settings = ft.settings_from_spec(true)
-    objective = ft.Objective.create(space, None, settings, y=np.stack([space.y0(), y_init]),
-                                    robust=args.robust, robust_scale=0.05)
-    solver = ft.make_solver(args.solver, learning_rate=0.05)
-    targets = ft.synthesize(objective, solver, space.y0())
+    true = built_in_scene(size)
+    settings = dr.RenderSettings(mode="hard")
+    target = render_target(true, settings)
     if args.outliers:
         rng = np.random.default_rng(0)
-        bad = rng.random(targets[0].shape[:2]) < 0.02
-        targets[0][bad, :3] = rng.random((int(bad.sum()), 3))
-    objective = objective.with_targets(targets)
-    result = ft.fit(objective, solver=solver, steps=steps, y0=y_init, patience=8,
-                    uncertainty=not args.quick)
+        rgb = np.array(target.rgb)
+        bad = rng.random(rgb.shape[:2]) < 0.02
+        rgb[bad] = rng.random((int(bad.sum()), 3))
+        target = ft.Target(rgb, mask=target.mask)
 
-    truth = result.values(np.zeros(space.size))
-    rel = {k: abs(v - truth[k]) / truth[k] for k, v in result.values().items()}
-    for k, v in result.values().items():
-        print(f"{k:<20} true {truth[k]:<8.4g} initial {result.initial_values()[k]:<8.4g} "
-              f"fitted {v:<10.6g} rel. error {rel[k]:.1e}")
+    initial = dataclasses.replace(true, material=dataclasses.replace(
+        true.material, ka=0.25, kd=0.45, ks=0.15, shininess=12.0))
+    free = [ft.Free(lambda s: s.material.ka, ft.Logit), ft.Free(lambda s: s.material.kd, ft.Logit),
+            ft.Free(lambda s: s.material.ks, ft.Logit),
+            ft.Free(lambda s: s.material.shininess, ft.LogScale)]
+    result = ft.fit(initial, [target], free, SOLVERS[args.solver](), settings=settings,
+                    loss=ft.LossConfig(robust=args.robust, robust_scale=0.05), steps=steps,
+                    patience=8, uncertainty=not args.quick)
+
+    truth = result.params.read(true)
+    rel = {k: abs(float(e.value) - float(truth[k])) / float(truth[k])
+           for k, e in result.estimates.items()}
+    for k, e in result.estimates.items():
+        print(f"{k:<20} true {float(truth[k]):<8.4g} fitted {float(e.value):<10.6g} "
+              f"± {float(e.stderr[0]):<8.2g} rel. error {rel[k]:.1e}")
     print(f"{args.solver}: {result.steps} steps ({result.stopped}), loss "
           f"{result.initial_loss:.4g} -> {result.loss:.3g}")
-    ft.outputs.write_outputs(args.output, result, true, targets)
+    write_outputs(args.output, result, [target])
     print(f"wrote {args.output}/ in {time.perf_counter() - start:.1f} s")
     return 0 if max(rel.values()) < 0.05 else 1
 

@@ -125,6 +125,21 @@ class FitResult:
         return self.objective.params
 
     @property
+    def scene(self):
+        """The fitted scene (`diffrast.Scene`; for a custom tree, see `Params.tree_at`)."""
+        return self.params.scene_at(jnp.asarray(self.y, self.params.dtype))
+
+    @property
+    def estimates(self) -> dict[str, Estimate]:
+        """`{leaf label: Estimate(value, stderr, labels)}` per free leaf."""
+        params = self.params
+        values = params.values(jnp.asarray(self.y, params.dtype))
+        se = (self.uncertainty.stderr if self.uncertainty is not None
+              else np.full(len(params.labels), np.nan))
+        return {name: Estimate(np.asarray(values[name]), np.asarray(se[sl]), params.labels[sl])
+                for name, sl in params.leaf_slices().items()}
+
+    @property
     def converged(self) -> bool:
         return self.stopped in driver.SUCCESS
 

@@ -12,6 +12,9 @@
   `kind` is `"l2"` (ρ = ½ r²), `"huber"` (quadratic up to `scale`, then linear) or `"cauchy"`
   (`ρ = ½ c² log(1 + (r/c)²)`). Both are smooth, with finite gradients at `r = 0`.
 * `sum_of_squares(r)` = `½ Σ r²`, the scalar every solver's loss history reports.
+* `fade_to_background(rgb, alpha, background)` = `f·rgb + (1 − f)·background` with
+  `f = min(alpha / 0.5, 1)`: the colour `LossConfig(fade=True)` compares (targets for such a
+  fit are formed the same way).
 
 Shapes: images are `[H, W, C]` (top row first, like every image in diffrast), masks
 `[H, W]`; residual vectors are flat.
@@ -24,6 +27,7 @@ from jaxtyping import Array, Float
 
 __all__ = [
     "ROBUST_KINDS",
+    "fade_to_background",
     "rgb_residuals",
     "silhouette_residuals",
     "gaussian_pyramid",
@@ -173,3 +177,13 @@ def robust_loss(r: Array, kind: str = "l2", scale=0.1) -> Array:
 def sum_of_squares(r: Array) -> Array:
     """`½ Σ r²` (the loss least-squares solvers minimise)."""
     return 0.5 * jnp.sum(r * r)
+
+
+FADE_ALPHA = 0.5
+
+
+def fade_to_background(rgb: Float[Array, "H W 3"], alpha: Float[Array, "H W"],
+                       background) -> Float[Array, "H W 3"]:
+    """`f·rgb + (1 − f)·background`, `f = min(alpha / 0.5, 1)` (see the module docstring)."""
+    f = jnp.clip(jnp.asarray(alpha)[..., None] / FADE_ALPHA, 0, 1)
+    return f * rgb + (1 - f) * jnp.asarray(background, f.dtype)

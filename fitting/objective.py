@@ -45,7 +45,6 @@ __all__ = ["Target", "LossConfig", "Aux", "Objective", "residual_fn", "lsq_fn", 
            "trace_count"]
 
 _TRACES = {"residual_fn": 0}
-_FADE_ALPHA = 0.5
 
 
 def trace_count() -> int:
@@ -346,8 +345,7 @@ def residual_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux
         out = dr.render(scene, objective.settings)
         rgb = out.rgb
         if cfg.fade:  # see LossConfig: continuous colours at the silhouette
-            fade = jnp.clip(out.alpha[..., None] / _FADE_ALPHA, 0, 1)
-            rgb = fade * rgb + (1 - fade) * background
+            rgb = losses.fade_to_background(rgb, out.alpha, background)
         diff = rgb - target.rgb
         if target.mask is not None:
             diff = diff * target.mask[..., None]

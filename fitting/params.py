@@ -34,6 +34,7 @@ from collections.abc import Callable, Mapping, Sequence
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 import diffrast as dr
@@ -132,7 +133,8 @@ class Params(eqx.Module):
 
     **Fields:** `tree` the initial scene (a `diffrast.Scene`, or any pytree `build` turns into
     one), `cameras` (tuple, one per target: a camera or None), `reparams` (one per free leaf,
-    in `y` order); static: `paths`, `names` (one label per free leaf), `build`.
+    in `y` order); static: `paths`, `names` (one label per free leaf), `build`, `dtype`
+    (the scene's float dtype, that of `y`).
     """
 
     tree: object
@@ -141,10 +143,12 @@ class Params(eqx.Module):
     paths: tuple = eqx.field(static=True)
     names: tuple = eqx.field(static=True)
     build: Callable = eqx.field(static=True)
+    dtype: np.dtype = eqx.field(static=True)
 
-    def __init__(self, tree, cameras, reparams, paths, names, build=_identity):
+    def __init__(self, tree, cameras, reparams, paths, names, build=_identity, dtype=None):
         self.tree, self.cameras, self.reparams = tree, tuple(cameras), tuple(reparams)
         self.paths, self.names, self.build = tuple(paths), tuple(names), build
+        self.dtype = np.dtype(build(tree).mesh.vertices.dtype if dtype is None else dtype)
 
     @classmethod
     def create(cls, scene, free: Free | Sequence[Free], *, cameras: Sequence | None = None,
@@ -196,17 +200,13 @@ class Params(eqx.Module):
                              "need a target without `camera`")
         if len(set(names)) != len(names):
             raise ValueError(f"free: two free leaves have the same label: {names}")
-        return cls(scene, cameras, reparams, paths, names, build)
+        return cls(scene, cameras, reparams, paths, names, build, base.mesh.vertices.dtype)
 
     # ------------------------------------------------------------------ layout
     @property
     def size(self) -> int:
         """n, the length of `y`."""
         return sum(r.size for r in self.reparams)
-
-    @property
-    def dtype(self):
-        return self.build(self.tree).mesh.vertices.dtype
 
     @property
     def num_views(self) -> int:

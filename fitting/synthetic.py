@@ -32,10 +32,12 @@ def rotation(axis, degrees: float) -> np.ndarray:
 
 
 def perturb_pose(pose, degrees: float, axis=(0.6, -0.5, 0.62), shift=(0.0, 0.0, 0.0)):
-    """`pose` rotated by `degrees` about `axis` (in the object's frame) and moved by `shift`."""
+    """`pose` rotated by `degrees` about `axis` (in the object's frame) and moved by `shift`
+    (computed in float64, returned in `pose`'s float dtype)."""
+    dtype = np.asarray(pose).dtype
     M = np.asarray(pose, np.float64) @ rotation(axis, degrees)
     M[:3, 3] += np.asarray(shift, np.float64)
-    return M
+    return M.astype(dtype if np.issubdtype(dtype, np.floating) else np.float64)
 
 
 def pose_error(fitted, true) -> tuple[float, float]:

@@ -1,6 +1,6 @@
 """The bad-input table of docs/BAD_INPUT.md, one test per CLI row, run as a user would.
 
-Each row runs ``python -m diffrast ...`` in a subprocess (an 8x8 image at most, so no row
+Each row runs ``python -m fitting.app ...`` (the ``diffrast`` command) in a subprocess (an 8x8 image at most, so no row
 compiles much) and checks the exit code, that stderr is exactly one line ``diffrast: error:
 ...`` (the text in the table) without a traceback, and that nothing is left behind: no output
 file, no hidden temporary file. Rows of the table that are about the Python API name the
@@ -206,9 +206,9 @@ CLI_ROWS = {
                           ["fit", "{tmp}/s.toml", "--target", "{tmp}/t.png", "--free", "materal",
                            "-o", "{tmp}/out"], 2,
                           "diffrast: error: free: unknown parameter 'materal' (did you mean "
-                          "'material'?); use groups pose, camera, light, material, colors or "
-                          "dotted names such as pose.rotation, camera.eye, light[1].position, "
-                          "material.ks"),
+                          "'material'?); use groups pose, camera, light, material, colors, "
+                          "texture or dotted names such as pose.rotation, camera.eye, "
+                          "camera.fov_y, light[1].position, light[1].color, material.ks"),
     "learning-rate-negative": ({"s.toml": CUBE}, FIT + ["--learning-rate", "-1", "-o",
                                                         "{tmp}/out"], 2,
                                "diffrast: error: argument --learning-rate: must be a finite "
@@ -238,7 +238,7 @@ def _all_files(folder: pathlib.Path) -> set[str]:
 def run_cli(args: list[str], cwd: pathlib.Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(pathlib.Path(diffrast.__file__).parents[1]),
                JAX_PLATFORMS="cpu")
-    return subprocess.run([sys.executable, "-m", "diffrast", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "fitting.app", *args], capture_output=True,
                           text=True, env=env, cwd=cwd, timeout=120)
 
 

@@ -11,6 +11,7 @@ import pytest
 
 import diffrast
 from diffrast import cli
+from fitting.app import cli as app
 from diffrast import scene_file as sf
 
 EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples" / "scenes"
@@ -146,7 +147,7 @@ def test_demo(tmp_path, capsys):
     """The main job: fit pose, light and material back on the built-in object."""
     need_renderer()
     folder = tmp_path / "demo"
-    assert cli.main(["demo", "-o", str(folder)]) == 0
+    assert app.main(["demo", "-o", str(folder)]) == 0
     out = capsys.readouterr().out
     names = {p.name for p in folder.iterdir()}
     for name in ["result.json", "fitted.toml", "comparison.png", "loss.png", "progress.gif",
@@ -233,7 +234,7 @@ def test_non_writable_output_folder_is_refused(tmp_path, capsys, no_render, monk
     (["--steps", "ten"], "argument --steps: expected an integer, got 'ten'"),
 ])
 def test_non_positive_numeric_fit_flags_exit_2(tmp_path, capsys, args, message):
-    rc = cli.main(["fit", str(EXAMPLES / "default.toml"), "--target", "t.png", "--free",
+    rc = app.main(["fit", str(EXAMPLES / "default.toml"), "--target", "t.png", "--free",
                    "material", *args, "-o", str(tmp_path / "o")])
     assert rc == 2
     assert one_line(capsys.readouterr().err) == (
@@ -245,7 +246,7 @@ def test_non_positive_numeric_fit_flags_exit_2(tmp_path, capsys, args, message):
     (["--steps", "0"], "argument --steps: must be an integer >= 1, got 0"),
 ])
 def test_bad_demo_flags_exit_2(capsys, args, message):
-    assert cli.main(["demo", *args]) == 2
+    assert app.main(["demo", *args]) == 2
     assert one_line(capsys.readouterr().err) == (
         f"diffrast: error: {message} (see diffrast demo --help)")
 
@@ -276,7 +277,7 @@ def test_corrupt_target_image_is_one_line(tmp_path, capsys, name, message):
     _png_targets(tmp_path)
     scene = tmp_path / "s.toml"
     scene.write_text('[mesh]\nbuiltin = "cube"\n[camera]\nwidth = 8\nheight = 8\n')
-    rc = cli.main(["fit", str(scene), "--target", str(tmp_path / name), "--free", "material",
+    rc = app.main(["fit", str(scene), "--target", str(tmp_path / name), "--free", "material",
                    "-o", str(tmp_path / "o")])
     assert rc == 2
     line = one_line(capsys.readouterr().err)

@@ -1,4 +1,4 @@
-"""`diffrast fit` and `diffrast demo` end to end through `diffrast.cli.main`."""
+"""`diffrast fit` and `diffrast demo` end to end through `fitting.app.cli.main`."""
 
 import dataclasses
 import json
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import diffrast as dr
-from diffrast import cli
 from diffrast import scene_file as sf
+from fitting.app import cli
 
 SIZE = 24
 
@@ -119,7 +119,7 @@ def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, 
     out = tmp_path / "interrupted"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "diffrast", "fit", str(files / "initial.toml"), "--target",
+        [sys.executable, "-m", "fitting.app", "fit", str(files / "initial.toml"), "--target",
          str(files / "target.png"), "--free", "material", "--steps", "100000000", "-o", str(out),
          "--solver", "adam", "--patience", "100000000"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -144,11 +144,11 @@ def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, 
 
 KILL_SCRIPT = """
 import os, signal, sys
-import fitting.outputs as outputs
+import fitting.app.outputs as outputs
 def killed(*args, **kwargs):  # SIGKILL in the middle of writing the output folder
     os.kill(os.getpid(), signal.SIGKILL)
 outputs.dr.save_gif = killed
-from diffrast import cli
+from fitting.app import cli
 cli.run()
 """
 

@@ -115,7 +115,7 @@ def test_per_vertex_colours_with_adam(tmp_path):
     result = ft.fit_objective(objective, solver="adam", steps=60, learning_rate=0.1, patience=60,
                     uncertainty=False, progress=False)
     assert result.loss < 0.1 * result.initial_loss
-    paths = write_outputs(tmp_path, result, spec, [target])
+    paths = write_outputs(tmp_path, result, [target], spec=spec)
     fitted = sf.load_scene_file(paths["scene"])
     assert fitted.mesh.path is not None and fitted.mesh.path.endswith("fitted_mesh.ply")
     mesh = dr.load_mesh(fitted.mesh.path)

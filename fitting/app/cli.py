@@ -191,7 +191,7 @@ def run_fit(args: argparse.Namespace) -> int:
         from .outputs import write_outputs
 
         with dr.interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
-            write_outputs(out, result, spec, floats,
+            write_outputs(out, result, floats, spec=spec,
                           cameras=cameras if args.camera else None,
                           target_files=args.target,
                           extra={"seed": args.seed, "mode": mode,

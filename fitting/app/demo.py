@@ -116,7 +116,7 @@ def run_demo(folder="diffrast-demo", *, size: int = SIZE, steps: int = 30,
     table, summary = format_table(result, y_true)
     folder = Path(folder)
     with dr.interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
-        paths = write_outputs(folder, result, initial, target, target_files=["target.png"],
+        paths = write_outputs(folder, result, target, spec=initial, target_files=["target.png"],
                               extra={"demo": {"true_scene": true.to_dict(), "errors": summary,
                                               "true_values": result.values(y_true)}})
         dr.save_image(folder / "target.png", np.clip(target[0], 0, 1))

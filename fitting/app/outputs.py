@@ -1,13 +1,14 @@
 """The output folder of a fit (`diffrast fit`, `diffrast demo` and the examples).
 
-`write_outputs(folder, result, spec, targets, ...)` writes
+`write_outputs(folder, result, targets, spec=..., ...)` writes
 
 * `result.json` — solver, iterations, why it stopped, final and initial loss, loss history,
   wall time, every free value (initial, fitted, standard error; `null` when unidentifiable)
   under its path label (`model.translation`, `lights[1].position`, `camera.fov_y`), the
   fitted scene (`fitted`, the scene-file dict), the cameras of every view, and the names of
   the files below;
-* `fitted.toml` — the scene with the fitted values (renderable by `diffrast render`; with
+* `fitted.toml` (when the initial scene file `spec` is given) — the scene with the fitted
+  values (renderable by `diffrast render`; with
   free per-vertex colours or texture the mesh is written to `fitted_mesh.ply` /
   `fitted_mesh.obj` and referenced). Not written when the fit's scene is a custom tree
   (`build`, e.g. a scene graph: not in the scene schema; `result.json` still lists them);
@@ -38,6 +39,7 @@ import numpy as np
 import diffrast as dr
 from diffrast import scene_file as sf
 from diffrast.io import _atomic_write
+import fitting as ft
 from fitting import FitResult
 
 from . import report
@@ -84,12 +86,13 @@ def write_json(path: Path, data) -> None:
 _STAGING = ".partial-"
 
 
-def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
+def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | None = None,
                   cameras=None, target_files=None, extra: dict | None = None) -> dict:
     """Write the output folder (see the module docstring); returns `{what: path}`.
 
-    `spec` is the initial scene (its non-free values are kept), `targets` the target
-    images (`[H W 3|4]`, one per view), `cameras` the views' `CameraSpec`s (an entry None, or
+    `targets` are the target images (`[H W 3|4]` arrays or `fitting.Target`s, one per view);
+    `spec` the initial scene file (its non-free values are kept in `fitted.toml`; None: no
+    scene file is written), `cameras` the views' `CameraSpec`s (an entry None, or
     `cameras=None`: the scene's own, fitted camera), `target_files` their file names (for the
     record), `extra` more JSON keys.
 
@@ -105,7 +108,7 @@ def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
         shutil.rmtree(stale, ignore_errors=True)
     staging = Path(tempfile.mkdtemp(dir=folder, prefix=_STAGING))
     try:
-        staged = _write_all(staging, folder, result, spec, targets, cameras=cameras,
+        staged = _write_all(staging, folder, result, spec, _images(targets), cameras=cameras,
                             target_files=target_files, extra=extra)
         paths = {}
         named = set(staged.values())
@@ -120,7 +123,12 @@ def write_outputs(folder, result: FitResult, spec: sf.SceneSpec, targets, *,
         shutil.rmtree(staging, ignore_errors=True)
 
 
-def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec, targets, *,
+def _images(targets) -> list[np.ndarray]:
+    return [np.asarray(t.rgb) if isinstance(t, ft.Target) else np.asarray(t)[..., :3]
+            for t in targets]
+
+
+def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec | None, targets, *,
                cameras, target_files, extra) -> dict:
     """`write_outputs`' files, written into `folder`; references point into `final`."""
     params = result.params
@@ -128,7 +136,7 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec,
     paths = {}
     values = {k: np.asarray(jax.device_get(v), np.float64)
               for k, v in params.values(jnp.asarray(result.y, params.dtype)).items()}
-    scene_tree = isinstance(params.tree, dr.Scene)
+    scene_tree = isinstance(params.tree, dr.Scene) and spec is not None
     fitted = fitted_spec(spec, values) if scene_tree else spec
     mesh = fitted_mesh(params.tree.mesh, values) if scene_tree else None
     if mesh is not None:
@@ -148,7 +156,7 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec,
             paths[f"{tag}_view{k}"] = p
     paths["comparison"] = folder / "comparison.png"
     dr.save_image(paths["comparison"], report.comparison(
-        [np.asarray(t)[..., :3] for t in targets], result.initial_renders, result.renders))
+        targets, result.initial_renders, result.renders))
     paths["loss"] = folder / "loss.png"
     dr.save_image(paths["loss"], report.loss_plot(result.losses, result.stage_ends))
     paths["progress"] = folder / "progress.gif"
@@ -172,8 +180,9 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec,
             s2=_finite(unc.s2), residuals=unc.m, parameters=unc.n, rank=unc.rank),
         loss_history=result.losses,
         stage_ends=result.stage_ends,
-        fitted=fitted.to_dict(),
-        views=[(fitted.camera if c is None else c).to_dict() for c in cameras],
+        fitted=fitted.to_dict() if spec is not None else None,
+        views=[(fitted.camera if c is None else c).to_dict() for c in cameras]
+        if spec is not None else None,
         targets=list(target_files) if target_files is not None else None,
         multistart_losses=None if result.start_losses is None else [
             _finite(v) for v in np.asarray(result.start_losses).tolist()],

@@ -1,0 +1,42 @@
+"""What every example shares: its command line and the built-in scene (no fitting here).
+
+    args = parse_args(__doc__, "examples-out/fit_pose")       # --quick, -o OUTDIR
+    scene = built_in_scene(64)                               # diffrast.Scene
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import diffrast as dr
+
+
+def parse_args(doc: str, output: str, argv=None, extra=None) -> argparse.Namespace:
+    """`--quick` (small images, few steps) and `-o OUTDIR`, plus what `extra(parser)` adds."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small image, few steps")
+    parser.add_argument("-o", "--output", default=output, help=f"output folder ({output})")
+    if extra is not None:
+        extra(parser)
+    return parser.parse_args(argv)
+
+
+def built_in_scene(size: int, *, eye=(2.0, 1.5, 2.5), fov_y=40.0) -> dr.Scene:
+    """The built-in asymmetric object seen from a 3/4 view, lit by an ambient light (0.25)
+    and a point light at (3, 4, 3): the scene of `diffrast demo`, at `size`²."""
+    camera = dr.PerspectiveCamera(eye, (0.0, 0.0, 0.0), fov_y=fov_y, width=size, height=size)
+    lights = (dr.AmbientLight(intensity=0.25), dr.PointLight((3.0, 4.0, 3.0)))
+    return dr.Scene(dr.default_object(), camera, lights, dr.Material(color=(0.7, 0.5, 0.3)))
+
+
+def render_target(scene: dr.Scene, settings: dr.RenderSettings, camera=None):
+    """The render of `scene` (seen by `camera`, default its own) as a `fitting.Target`
+    with the coverage as mask."""
+    import dataclasses
+
+    import fitting as ft
+
+    if camera is not None:
+        scene = dataclasses.replace(scene, camera=camera)
+    out = dr.render(scene, settings)
+    return ft.Target(out.rgb, mask=out.alpha, camera=camera)
