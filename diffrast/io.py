@@ -33,8 +33,8 @@ from PIL import Image
 from diffrast import _interrupt
 from diffrast.mesh import Mesh, merge_meshes
 
-__all__ = ["load_image", "load_image_levels", "load_mesh", "save_gif", "save_image",
-           "save_mesh"]
+__all__ = ["atomic_path", "load_image", "load_image_levels", "load_mesh", "save_gif",
+           "save_image", "save_mesh", "to_uint8"]
 
 PathLike = str | os.PathLike
 
@@ -43,12 +43,24 @@ PathLike = str | os.PathLike
 
 
 @contextlib.contextmanager
-def _atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
-    """Yield a temporary path next to ``path`` (same suffix); on success it replaces ``path``.
+def atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
+    """Write a file atomically: yield a temporary path next to ``path``; replace ``path`` by it.
 
-    The new file gets the mode of the file it replaces, or 0o644 for a new file. A Ctrl-C
-    that arrived while writing (deferred, see `diffrast._interrupt`) discards the new file
-    and raises `KeyboardInterrupt` instead of replacing ``path``.
+    Write the new content to the yielded path (a new, empty file in the same folder, with the
+    same suffix). When the block ends without an exception the file is flushed to disk
+    (``os.fsync``), gets the mode of the file it replaces (0o644 for a new file) and replaces
+    ``path`` with ``os.replace``, so a reader never sees a half-written file. On any exception
+    (``KeyboardInterrupt`` included) the temporary file is removed and ``path`` is untouched.
+    A Ctrl-C that arrived while writing (deferred, see `diffrast._interrupt`) discards the new
+    file and raises ``KeyboardInterrupt`` instead of replacing ``path``.
+
+    **Arguments:**
+
+    - `path`: the destination file; its folder must exist (``FileNotFoundError`` otherwise).
+
+    **Returns:**
+
+    A context manager yielding the temporary `pathlib.Path`.
     """
     path = pathlib.Path(path)
     if not path.parent.is_dir():
@@ -61,6 +73,11 @@ def _atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
         tmp = pathlib.Path(name)
         os.close(fd)
         yield tmp
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         _interrupt.check()
         mode = stat.S_IMODE(path.stat().st_mode) if path.exists() else 0o644
         os.chmod(tmp, mode)  # mkstemp creates 0600 files
@@ -71,18 +88,12 @@ def _atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
 
 
 def _atomic_write(path: PathLike, data: bytes | str) -> None:
-    """Write ``data`` (str as UTF-8, newlines as written) to ``path`` atomically and durably
-    (flushed to disk before the rename). The one atomic writer of the project: images, meshes,
-    scene files and the fit's JSON all go through it."""
+    """Write ``data`` (str as UTF-8, newlines as written) to ``path`` through `atomic_path`.
+    Images, meshes and the fit's JSON are written with it."""
     if isinstance(data, str):
         data = data.encode("utf-8")
-    with _atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         tmp.write_bytes(data)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
 
 
 def _existing_file(path: PathLike, what: str) -> pathlib.Path:
