@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from . import transforms
-from .transforms import _float_dtype
+from ._args import _float_dtype
 
 __all__ = ["MatrixStack"]
 

@@ -34,8 +34,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from . import _vec as V
+from ._args import _concrete
 from ._numerics import as_float, clamp, floored_reciprocal, ramp, safe_normalize, safe_pow
-from .transforms import _concrete
 
 SPECULAR_MODELS = ("blinn", "phong")
 

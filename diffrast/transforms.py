@@ -1,4 +1,4 @@
-"""4x4 homogeneous transforms: the lecture's transform chapter, viewing and projection.
+"""4x4 homogeneous transforms: translate, scale, rotate, compose, viewing and projection.
 
 Conventions (docs/DESIGN.md): right-handed, column vectors `p' = M @ p`, angles in radians,
 θ > 0 rotates counter-clockwise when looking down the axis towards the origin (so
@@ -21,13 +21,28 @@ from __future__ import annotations
 
 import functools
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from ._args import (
+    _as,
+    _concrete,
+    _float_dtype,
+    _homogeneous,
+    _matrix,
+    _require_nonzero,
+    _rows,
+    _validate,
+)
 from ._numerics import safe_normalize
+from .rotations import _rotate
+from .rotations import cross_matrix as cross_matrix
+from .rotations import rotate as rotate
+from .rotations import rotation_from_quaternion as rotation_from_quaternion
+from .rotations import rotation_from_rotvec as rotation_from_rotvec
+from .rotations import rotvec_from_rotation as rotvec_from_rotation
 
 __all__ = [
     "identity",
@@ -37,6 +52,7 @@ __all__ = [
     "rotate_y",
     "rotate_z",
     "rotate",
+    "cross_matrix",
     "rotation_from_quaternion",
     "rotation_from_rotvec",
     "rotvec_from_rotation",
@@ -62,104 +78,7 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------------------------
-# Boundary helpers: dtype, shapes, concrete-value checks
-# --------------------------------------------------------------------------------------------
-
-
-def _float_dtype(*xs) -> jnp.dtype:
-    """The common floating dtype of the array-typed inputs; the default float otherwise."""
-    floats = [
-        jax.dtypes.canonicalize_dtype(x.dtype)  # float64 → float32 unless x64 is enabled
-        for x in xs
-        if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)
-    ]
-    return jnp.result_type(*floats) if floats else jnp.result_type(float)
-
-
-def _as(x, dtype, shape: tuple[int, ...], name: str, fn: str) -> Array:
-    """`x` as a `dtype` array of exactly `shape`, else a `ValueError` naming `fn(name)`."""
-    x = jnp.asarray(x, dtype=dtype)
-    if x.shape != shape:
-        raise ValueError(f"{fn}: `{name}` must have shape {shape}, got {x.shape}")
-    return x
-
-
-def _matrix(M, name: str, fn: str, shapes=((4, 4),)) -> Array:
-    """`M` as a floating array whose shape is one of `shapes`."""
-    M = jnp.asarray(M)
-    M = M.astype(_float_dtype(M))
-    if M.shape not in shapes:
-        allowed = " or ".join(str(s) for s in shapes)
-        raise ValueError(f"{fn}: `{name}` must have shape {allowed}, got {M.shape}")
-    return M
-
-
-def _concrete(x) -> np.ndarray | None:
-    """The value of `x` as numpy, or None when `x` is traced (under jit/grad/vmap)."""
-    try:
-        return np.asarray(x)
-    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        return None
-
-
-def _validate(out: Array, fn: str, *checks: tuple) -> Array:
-    """`out`, after the `checks`: `(message, pred, *args)` with `pred` true for bad args.
-
-    `pred` is written for NumPy and jnp alike. Concrete args are tested in NumPy and the first
-    failing check raises `ValueError("fn: message")`; if any arg is traced, all checks are
-    combined into a single run-time `eqx.error_if` (one scalar test per call).
-    """
-    values = [[_concrete(a) for a in args] for _, _, *args in checks]
-    if all(v is not None for vals in values for v in vals):
-        for (message, pred, *_), vals in zip(checks, values):
-            if np.any(pred(*vals)):
-                raise ValueError(f"{fn}: {message}")
-        return out
-    bad = functools.reduce(jnp.logical_or, [pred(*args) for _, pred, *args in checks])
-    messages = "; ".join(message for message, *_ in checks)
-    return eqx.error_if(out, bad, f"{fn}: invalid arguments ({messages})")
-
-
-def _require_nonzero(v: Array, name: str, fn: str) -> None:
-    """Reject a concrete all-zero vector (a traced one is handled by the caller)."""
-    value = _concrete(v)
-    if value is not None and not np.any(value):
-        raise ValueError(f"{fn}: `{name}` must be a non-zero vector, got {value.tolist()}")
-
-
-def _homogeneous(linear: Array, translation: Array | None = None) -> Array:
-    """The 4x4 matrix `[[linear, translation], [0, 0, 0, 1]]`."""
-    M = jnp.eye(4, dtype=linear.dtype).at[:3, :3].set(linear)
-    if translation is not None:
-        M = M.at[:3, 3].set(translation)
-    return M
-
-
-def _rows(dtype, *rows) -> Array:
-    """A matrix from rows of scalars (arrays or Python numbers), all cast to `dtype`."""
-    return jnp.stack([jnp.stack([jnp.asarray(x, dtype) for x in row]) for row in rows])
-
-
-def _cross_matrix(a: Float[Array, "3"]) -> Float[Array, "3 3"]:
-    """`[a]×`, the matrix with `[a]× @ b = a × b`."""
-    return _rows(a.dtype, (0, -a[2], a[1]), (a[2], 0, -a[0]), (-a[1], a[0], 0))
-
-
-def _series_threshold(dtype, coefficient: float) -> float:
-    """`t²` below which a series truncated before `coefficient·t⁶` is exact to rounding."""
-    return float((jnp.finfo(dtype).eps / coefficient) ** (1 / 3))
-
-
-def _sin_over_x(x2: Array) -> Array:
-    """`sin(x)/x` as a smooth function of `x²` (Taylor branch near 0, double where)."""
-    small = x2 < _series_threshold(x2.dtype, 1 / 5040)
-    x = jnp.sqrt(jnp.where(small, 1, x2))
-    return jnp.where(small, 1 - x2 / 6 + x2 * x2 / 120, jnp.sin(x) / x)
-
-
-
-# --------------------------------------------------------------------------------------------
-# The lecture's basic matrices
+# Basic matrices: translation, scale, rotation about a coordinate axis
 # --------------------------------------------------------------------------------------------
 
 
@@ -207,142 +126,18 @@ def _plane_rotation(theta: Float[Array, ""], i: int, j: int) -> Float[Array, "4 
 
 
 def rotate_x(theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
-    """The lecture's `R_x(θ)`: `[[1,0,0],[0,c,−s],[0,s,c]]` (turns ŷ towards ẑ)."""
+    """`R_x(θ)`: `[[1,0,0],[0,c,−s],[0,s,c]]` (turns ŷ towards ẑ)."""
     return _plane_rotation(_as(theta, _float_dtype(theta), (), "theta", "rotate_x"), 1, 2)
 
 
 def rotate_y(theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
-    """The lecture's `R_y(θ)`: `[[c,0,s],[0,1,0],[−s,0,c]]` (turns ẑ towards x̂)."""
+    """`R_y(θ)`: `[[c,0,s],[0,1,0],[−s,0,c]]` (turns ẑ towards x̂)."""
     return _plane_rotation(_as(theta, _float_dtype(theta), (), "theta", "rotate_y"), 2, 0)
 
 
 def rotate_z(theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
-    """The lecture's `R_z(θ)`: `[[c,−s,0],[s,c,0],[0,0,1]]` (turns x̂ towards ŷ)."""
+    """`R_z(θ)`: `[[c,−s,0],[s,c,0],[0,0,1]]` (turns x̂ towards ŷ)."""
     return _plane_rotation(_as(theta, _float_dtype(theta), (), "theta", "rotate_z"), 0, 1)
-
-
-@jax.jit
-def _rotate(axis: Float[Array, "3"], theta: Float[Array, ""]) -> Float[Array, "4 4"]:
-    K = _cross_matrix(safe_normalize(axis))
-    I = jnp.eye(3, dtype=axis.dtype)  # noqa: E741
-    return _homogeneous(I + jnp.sin(theta) * K + (1 - jnp.cos(theta)) * (K @ K))
-
-
-def rotate(axis: Float[ArrayLike, "3"], theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
-    """glRotate: rotation by `theta` (radians) about `axis` through the origin.
-
-    `axis` (`[3]`) is normalised inside. The matrix is Rodrigues' formula
-    `I + sin θ·K + (1 − cos θ)·K²` with `K = [a]×`, `a = axis/|axis|`, which expands to the
-    glRotate matrix `c·I + s·[a]× + (1 − c)·a·aᵀ`. A concrete zero axis raises `ValueError`;
-    a traced zero axis gives the identity (finite gradients).
-    """
-    dtype = _float_dtype(axis, theta)
-    axis = _as(axis, dtype, (3,), "axis", "rotate")
-    theta = _as(theta, dtype, (), "theta", "rotate")
-    _require_nonzero(axis, "axis", "rotate")
-    return _rotate(axis, theta)
-
-
-@jax.jit
-def _rotation_from_quaternion(q: Float[Array, "4"]) -> Float[Array, "4 4"]:
-    n2 = q @ q
-    ok = n2 > 0
-    s = jnp.where(ok, 2 / jnp.where(ok, n2, 1), 0)  # 2/|q|²: normalises without a sqrt
-    w, x, y, z = q
-    return _homogeneous(
-        _rows(
-            q.dtype,
-            (1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)),
-            (s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)),
-            (s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)),
-        )
-    )
-
-
-def rotation_from_quaternion(q: Float[ArrayLike, "4"]) -> Float[Array, "4 4"]:
-    """Rotation matrix of the quaternion `q = (w, x, y, z)` (scalar first), normalised inside.
-
-    `q` and `−q` give the same matrix. A concrete zero quaternion raises `ValueError`; a
-    traced one gives the identity (finite gradients).
-    """
-    q = _as(q, _float_dtype(q), (4,), "q", "rotation_from_quaternion")
-    _require_nonzero(q, "q", "rotation_from_quaternion")
-    return _rotation_from_quaternion(q)
-
-
-@jax.jit
-def _rotation_from_rotvec(r: Float[Array, "3"]) -> Float[Array, "4 4"]:
-    theta2 = r @ r
-    a = _sin_over_x(theta2)  # sin θ / θ
-    b = 0.5 * _sin_over_x(theta2 / 4) ** 2  # (1 − cos θ) / θ²
-    K = _cross_matrix(r)
-    return _homogeneous(jnp.eye(3, dtype=r.dtype) + a * K + b * (K @ K))
-
-
-def rotation_from_rotvec(r: Float[ArrayLike, "3"]) -> Float[Array, "4 4"]:
-    """Rotation by the angle `|r|` about the axis `r/|r|` (the exponential map).
-
-    `R = I + A·K + B·K²` with `K = [r]×`, `A = sin θ/θ`, `B = (1 − cos θ)/θ² =
-    ½·(sin(θ/2)/(θ/2))²`, `θ = |r|`. Both coefficients are evaluated as smooth functions of
-    `θ²` (a Taylor branch near 0 behind a double `where`), so values and gradients are finite
-    and accurate at `r = 0`, at tiny angles and at `θ = π`.
-    """
-    return _rotation_from_rotvec(_as(r, _float_dtype(r), (3,), "r", "rotation_from_rotvec"))
-
-
-def _quaternion_from_matrix(R: Float[Array, "3 3"]) -> Float[Array, "4"]:
-    """An unnormalised quaternion `(w, x, y, z)` of `R` with `w ≥ 0` (Shepperd's method).
-
-    For a rotation, `4·q·qᵀ` equals the symmetric matrix below; each of its columns is
-    proportional to `q`. Shepperd's choice takes the column with the largest diagonal entry
-    (that entry is ≥ 1), so the result is far from zero and every entry is a polynomial in
-    `R`: no square root, no division, finite gradients everywhere.
-    """
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    diag = jnp.stack([1 + tr, 1 + 2 * R[0, 0] - tr, 1 + 2 * R[1, 1] - tr, 1 + 2 * R[2, 2] - tr])
-    wx, wy, wz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
-    xy, xz, yz = R[0, 1] + R[1, 0], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1]
-    columns = _rows(
-        R.dtype,
-        (diag[0], wx, wy, wz),
-        (wx, diag[1], xy, xz),
-        (wy, xy, diag[2], yz),
-        (wz, xz, yz, diag[3]),
-    )
-    q = columns[jnp.argmax(jax.lax.stop_gradient(diag))]
-    return jnp.where(q[0] < 0, -q, q)
-
-
-@jax.jit
-def _rotvec_from_rotation(R: Float[Array, "3 3"]) -> Float[Array, "3"]:
-    q = _quaternion_from_matrix(R)
-    w, v = q[0], q[1:]
-    s2 = v @ v
-    small = s2 < _series_threshold(R.dtype, 1 / 7) * w * w  # t = |v|/w = tan(θ/2) is small
-    w_safe = jnp.where(small, w, 1)
-    t2 = jnp.where(small, s2 / (w_safe * w_safe), 0)
-    s = jnp.sqrt(jnp.where(small, 1, s2))
-    factor = jnp.where(
-        small,
-        2 / w_safe * (1 - t2 / 3 + t2 * t2 / 5),  # 2·atan(t)/(t·w)
-        2 * jnp.arctan2(s, w) / s,
-    )
-    return factor * v
-
-
-def rotvec_from_rotation(
-    R: Float[ArrayLike, "3 3"] | Float[ArrayLike, "4 4"],
-) -> Float[Array, "3"]:
-    """The rotation vector `θ·axis` of a rotation (`[3, 3]`, or the linear part of `[4, 4]`).
-
-    Inverse of `rotation_from_rotvec` with `θ ∈ [0, π]`: quaternion by Shepperd's method,
-    then `θ = 2·atan2(|v|, w)` and `r = θ·v/|v|`. The factor `2·atan2(s, w)/s` uses its
-    Taylor series near the identity (double `where`), so the identity gives `r = 0` with
-    finite gradients. At `θ = π` the sign of `r` is a branch choice (`r` and `−r` are the
-    same rotation); values and gradients stay finite there.
-    """
-    R = _matrix(R, "R", "rotvec_from_rotation", ((3, 3), (4, 4)))
-    return _rotvec_from_rotation(R[:3, :3])
 
 
 # --------------------------------------------------------------------------------------------
@@ -363,7 +158,7 @@ def trs(
     rotation: Float[ArrayLike, "4 4"] | Float[ArrayLike, "3 3"],
     scale: Float[ArrayLike, "3"] | float,
 ) -> Float[Array, "4 4"]:
-    """`T(translation) · R · S(scale)`: scale first, then rotate, then translate (lecture's `M_t`).
+    """`T(translation) · R · S(scale)`: scale first, then rotate, then translate (`M_t`).
 
     `rotation` is a `[4, 4]` (or `[3, 3]`) rotation matrix, `scale` a `[3]` vector or scalar.
     """
@@ -538,7 +333,7 @@ def _look_at(eye: Array, target: Array, up: Array) -> Float[Array, "4 4"]:
 def look_at(
     eye: Float[ArrayLike, "3"], target: Float[ArrayLike, "3"], up: Float[ArrayLike, "3"]
 ) -> Float[Array, "4 4"]:
-    """The lecture's viewing transform `M_view = R_view · T_view` with Cop = `eye`.
+    """The viewing transform `M_view = R_view · T_view` with the centre of projection at `eye`.
 
     `R_view` has rows `u, v, n` (see `look_at_basis`), `T_view = T(−eye)`: the eye maps to
     the origin and the target onto the −z axis. Identical to `gluLookAt(eye, target, up)`.
@@ -679,7 +474,7 @@ def _lecture_perspective(e) -> Float[Array, "4 4"]:
 
 
 def lecture_perspective(eye_distance: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
-    """The lecture's `M_proj = [[e,0,0,0],[0,e,0,0],[0,0,1,0],[0,0,−1,e]]`, `e` = eye distance.
+    """`M_proj = [[e,0,0,0],[0,e,0,0],[0,0,1,0],[0,0,−1,e]]`, `e` = eye distance (screen at z = 0).
 
     The eye sits at `z = e` in front of the screen plane `z = 0`; after the divide by
     `w = e − z`, `x_p = x·e/(e − z)` and `y_p = y·e/(e − z)`. Requires `e > 0`.
@@ -737,14 +532,14 @@ def _lecture_window(nx: int, ny: int, w, h) -> Float[Array, "3 3"]:
 def lecture_window(
     nx: int, ny: int, w: Float[ArrayLike, ""], h: Float[ArrayLike, ""]
 ) -> Float[Array, "3 3"]:
-    """The lecture's window transform on `(x_p, y_p, 1)`: screen `W × H` → `Nx × Ny` pixels.
+    """Window transform on `(x_p, y_p, 1)`: screen `W × H` (centred) → `Nx × Ny` pixels.
 
-    Implements the slide's **formula** `x_s = (x_p + W/2)·(Nx − 1)/W`,
+    Implements the formula `x_s = (x_p + W/2)·(Nx − 1)/W`,
     `y_s = (y_p + H/2)·(Ny − 1)/H`, i.e. the matrix
     `[[(Nx−1)/W, 0, (Nx−1)/2], [0, (Ny−1)/H, (Ny−1)/2], [0, 0, 1]]`, which maps
-    `−W/2 … +W/2` onto `0 … Nx − 1` (pixel centres at integers, y up). The matrix printed on
-    the slide has `W/2`, `H/2` in the translation column; that would compute
-    `x_p·(Nx−1)/W + W/2` and does not reproduce the slide's own formula, so it is not used.
+    `−W/2 … +W/2` onto `0 … Nx − 1` (pixel centres at integers, y up). (A matrix with `W/2`,
+    `H/2` in the translation column would compute `x_p·(Nx−1)/W + W/2`, which is not this
+    formula.)
     `nx`, `ny` are Python ints (static).
     """
     for name, value in (("nx", nx), ("ny", ny)):

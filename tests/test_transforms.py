@@ -11,6 +11,7 @@ import pytest
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
+from diffrast import rotations
 from diffrast import transforms as T
 
 RNG = np.random.default_rng(0)
@@ -173,7 +174,7 @@ def test_shepperd_quaternion_matches_scipy():
     """The internal quaternion of `rotvec_from_rotation` (unnormalised, w ≥ 0)."""
     for r in ROTVECS:
         R = Rotation.from_rotvec(r).as_matrix()
-        q = np.asarray(T._quaternion_from_matrix(jnp.asarray(R)))
+        q = np.asarray(rotations._quaternion_from_matrix(jnp.asarray(R)))
         ref = Rotation.from_matrix(R).as_quat(scalar_first=True)
         q = q / np.linalg.norm(q)
         close(q if np.dot(q, ref) >= 0 else -q, ref, atol=1e-12)  # ±q at w = 0
