@@ -24,12 +24,14 @@ from .camera import project as project
 from .clip import clip_near as clip_near
 from .fragments import Fragments as Fragments
 from .fragments import interpolate as interpolate
+from .io import atomic_path as atomic_path
 from .io import load_image as load_image
 from .io import load_image_levels as load_image_levels
 from .io import load_mesh as load_mesh
 from .io import save_gif as save_gif
 from .io import save_image as save_image
 from .io import save_mesh as save_mesh
+from .io import to_uint8 as to_uint8
 from .matrix_stack import MatrixStack as MatrixStack
 from .mesh import Mesh as Mesh
 from .mesh import face_areas as face_areas
@@ -62,9 +64,10 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AmbientLight", "Camera", "DirectionalLight", "Fragments", "Material", "MatrixStack", "Mesh",
-    "Node", "NodeTransform", "PointLight", "RenderOutput", "RenderSettings", "Scene", "bicycle",
-    "clip_near", "cube", "default_object", "face_areas", "face_normals", "flatten", "icosphere",
-    "illuminate", "interpolate", "load_image", "load_image_levels", "load_mesh", "merge_meshes",
-    "plan_capacity", "project", "render", "sample_texture", "save_gif", "save_image", "save_mesh", "torus",
+    "Node", "NodeTransform", "PointLight", "RenderOutput", "RenderSettings", "Scene",
+    "atomic_path", "bicycle", "clip_near", "cube", "default_object", "face_areas",
+    "face_normals", "flatten", "icosphere", "illuminate", "interpolate", "load_image",
+    "load_image_levels", "load_mesh", "merge_meshes", "plan_capacity", "project", "render",
+    "sample_texture", "save_gif", "save_image", "save_mesh", "to_uint8", "torus",
     "transform_mesh", "transforms", "vertex_normals", "world_matrices",
 ]

@@ -2,7 +2,7 @@
 
 Meshes go through trimesh (OBJ, PLY, STL, OFF, GLB/GLTF, ...). Images go through Pillow,
 except 16-bit PNGs: Pillow (and imageio, which uses Pillow) silently reduces 16-bit RGB PNGs to
-8 bits, so those are decoded here with zlib and NumPy (`_read_png16`).
+8 bits, so those are read and written with pypng.
 
 Atomic writes: the data goes to a temporary file in the destination folder, which then
 replaces the destination with `os.replace`; a reader never sees a half-written file, and a
@@ -24,6 +24,7 @@ from collections.abc import Iterator, Sequence
 import imageio.v3 as iio
 import jax.numpy as jnp
 import numpy as np
+import png
 import trimesh
 import trimesh.exchange.gltf
 import trimesh.exchange.obj
@@ -289,8 +290,12 @@ def load_mesh(
 _MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 
 
-def _to_uint8(values) -> np.ndarray:
-    """Float values in [0, 1] → ``round(255·clip(x, 0, 1))`` as uint8."""
+def to_uint8(values) -> np.ndarray:
+    """Float colour values → 8 bits: ``round(255·clip(x, 0, 1))`` as uint8, any shape.
+
+    The one float → uint8 conversion of diffrast (images, textures, vertex colours). Raises
+    ``ValueError`` for NaN or infinite values.
+    """
     values = np.asarray(values, dtype=np.float64)
     if not np.all(np.isfinite(values)):
         raise ValueError("cannot convert non-finite (NaN/inf) colour values to 8 bits")
@@ -306,11 +311,11 @@ def _to_trimesh(mesh: Mesh, name: str) -> trimesh.Trimesh:
     )
     if mesh.uvs is not None and mesh.texture is not None:
         material = trimesh.visual.material.SimpleMaterial(
-            image=Image.fromarray(_to_uint8(mesh.texture)), name=name
+            image=Image.fromarray(to_uint8(mesh.texture)), name=name
         )
         tm.visual = trimesh.visual.TextureVisuals(uv=np.asarray(mesh.uvs), material=material)
     elif mesh.colors is not None:
-        rgb = _to_uint8(mesh.colors)
+        rgb = to_uint8(mesh.colors)
         rgba = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1)
         tm.visual = trimesh.visual.ColorVisuals(tm, vertex_colors=rgba)
     return tm
@@ -350,113 +355,39 @@ def save_mesh(mesh: Mesh, path: PathLike) -> None:
 
 # --------------------------------------------------------------------------- images: 16-bit PNG
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_PNG_CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}  # colour type → samples per pixel
-# (x0, y0, dx, dy) of the seven Adam7 interlace passes
-_ADAM7 = (
-    (0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4),
-    (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2),
-)  # fmt: skip
-
 
 def _png_bit_depth(path: pathlib.Path) -> int | None:
-    """The bit depth from a PNG's IHDR, or None for a non-PNG file."""
+    """The bit depth from a PNG's IHDR chunk, or None for a file that is not a PNG."""
     with open(path, "rb") as f:
-        head = f.read(26)
-    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
-        return None
-    return head[24]
-
-
-def _paeth(a: int, b: int, c: int) -> int:
-    p = a + b - c
-    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-    if pa <= pb and pa <= pc:
-        return a
-    return b if pb <= pc else c
-
-
-def _unfilter(data: memoryview, width: int, height: int, bpp: int) -> np.ndarray:
-    """Undo the PNG row filters of one (sub)image: ``height`` rows of ``1 + width·bpp`` bytes.
-
-    Returns the raw bytes ``[height, width·bpp]`` (uint8).
-    """
-    stride = width * bpp
-    rows = np.frombuffer(data, dtype=np.uint8, count=height * (stride + 1)).reshape(height, -1)
-    out = np.zeros((height, stride), dtype=np.uint8)
-    prev = np.zeros(stride, dtype=np.uint8)
-    for y in range(height):
-        kind, line = rows[y, 0], rows[y, 1:]
-        if kind == 0:
-            cur = line.copy()
-        elif kind == 1:  # Sub: running sum (mod 256) over pixels, per byte lane
-            cur = np.cumsum(line.reshape(width, bpp), axis=0, dtype=np.uint8).reshape(-1)
-        elif kind == 2:  # Up
-            cur = line + prev
-        elif kind in (3, 4):  # Average, Paeth: sequential along the row
-            raw, up, cur_b = line.tolist(), prev.tolist(), [0] * stride
-            for i in range(stride):
-                left = cur_b[i - bpp] if i >= bpp else 0
-                if kind == 3:
-                    pred = (left + up[i]) >> 1
-                else:
-                    pred = _paeth(left, up[i], up[i - bpp] if i >= bpp else 0)
-                cur_b[i] = (raw[i] + pred) & 0xFF
-            cur = np.array(cur_b, dtype=np.uint8)
-        else:
-            raise ValueError(f"corrupt PNG: unknown row filter type {kind}")
-        out[y] = cur
-        prev = cur
-    return out
+        try:
+            kind, header = png.Reader(file=f).chunk()  # checks the signature, reads IHDR
+        except (png.Error, EOFError, struct.error, ValueError):
+            return None
+    return header[8] if kind == b"IHDR" and len(header) == 13 else None
 
 
 def _read_png16(path: pathlib.Path) -> np.ndarray:
-    """Decode a 16-bit PNG (grey, grey+alpha, RGB, RGBA; plain or Adam7-interlaced).
+    """Decode a 16-bit PNG with pypng: ``[H, W, C]`` uint16, C = 1, 2, 3 or 4 (a tRNS colour
+    key on grey/RGB images becomes an alpha channel)."""
+    with open(path, "rb") as f:
+        width, height, rows, info = png.Reader(file=f).asDirect()
+        pixels = np.array([np.asarray(row, np.uint16) for row in rows], dtype=np.uint16)
+    return pixels.reshape(height, width, info["planes"])
 
-    Returns ``[H, W, C]`` uint16 with C = 1, 2, 3 or 4; a tRNS colour key on grey/RGB images
-    becomes an alpha channel.
-    """
-    blob = path.read_bytes()
-    pos, idat, header, trns = 8, [], None, None
-    while pos + 8 <= len(blob):
-        (length,) = struct.unpack(">I", blob[pos : pos + 4])
-        kind, body = blob[pos + 4 : pos + 8], blob[pos + 8 : pos + 8 + length]
-        if kind == b"IHDR":
-            header = struct.unpack(">IIBBBBB", body)
-        elif kind == b"IDAT":
-            idat.append(body)
-        elif kind == b"tRNS":
-            trns = body
-        elif kind == b"IEND":
-            break
-        pos += 12 + length
-    if header is None or not idat:
-        raise ValueError(f"load_image: '{path}' is not a valid PNG (no IHDR or IDAT chunk)")
-    width, height, depth, color_type, _, _, interlace = header
-    if depth != 16 or color_type not in _PNG_CHANNELS:
-        raise ValueError(f"load_image: '{path}': unsupported 16-bit PNG colour type {color_type}")
-    channels = _PNG_CHANNELS[color_type]
-    bpp = 2 * channels
-    data = memoryview(zlib.decompress(b"".join(idat)))
-    if interlace:
-        raw = np.zeros((height, width * bpp), dtype=np.uint8)
-        pixels = raw.reshape(height, width, bpp)
-        offset = 0
-        for x0, y0, dx, dy in _ADAM7:
-            w, h = -(-(width - x0) // dx), -(-(height - y0) // dy)
-            if w <= 0 or h <= 0:
-                continue
-            sub = _unfilter(data[offset:], w, h, bpp)
-            pixels[y0::dy, x0::dx] = sub.reshape(h, w, bpp)
-            offset += h * (1 + w * bpp)
-    else:
-        raw = _unfilter(data, width, height, bpp)
-    image = raw.view(">u2").reshape(height, width, channels).astype(np.uint16)
-    if trns is not None and channels in (1, 3) and len(trns) == 2 * channels:
-        key = np.frombuffer(trns, dtype=">u2")
-        alpha = np.where(np.all(image == key, axis=-1), 0, 65535).astype(np.uint16)
-        image = np.concatenate([image, alpha[..., None]], axis=-1)
-    return image
+
+def _png16_bytes(pixels: np.ndarray, path: pathlib.Path) -> bytes:
+    """``[H, W]`` / ``[H, W, 3|4]`` uint16 as the bytes of a 16-bit PNG (pypng)."""
+    if path.suffix.lower() != ".png":
+        raise ValueError(
+            f"save_image: a uint16 image can only be written as a 16-bit PNG; got '{path}' "
+            f"(use the suffix .png, or float/uint8 values for 8 bits)"
+        )
+    height, width = pixels.shape[:2]
+    planes = 1 if pixels.ndim == 2 else pixels.shape[2]
+    writer = png.Writer(width, height, greyscale=planes == 1, alpha=planes == 4, bitdepth=16)
+    buffer = io.BytesIO()
+    writer.write_array(buffer, pixels.reshape(-1))
+    return buffer.getvalue()
 
 
 # --------------------------------------------------------------------------- images: API
@@ -493,7 +424,7 @@ def load_image_levels(path: PathLike) -> np.ndarray:
     if _png_bit_depth(path) == 16:
         try:
             pixels, scale = _read_png16(path), 65535.0
-        except (zlib.error, struct.error, ValueError, IndexError) as err:
+        except (png.Error, zlib.error, struct.error, ValueError, IndexError, EOFError) as err:
             if str(err).startswith("load_image:"):
                 raise
             raise ValueError(f"load_image: '{path}' is a corrupt or truncated 16-bit PNG "
@@ -511,8 +442,8 @@ def load_image_levels(path: PathLike) -> np.ndarray:
     return np.asarray(pixels, np.uint16 if scale == 65535.0 else np.uint8)
 
 
-def _image_to_uint8(image, what: str) -> np.ndarray:
-    """``[H, W]`` / ``[H, W, 1|3|4]`` float in [0, 1] (or uint8) → uint8 ``[H, W(, C)]``."""
+def _image_array(image, what: str) -> np.ndarray:
+    """``[H, W]`` / ``[H, W, 1|3|4]`` → ``[H, W]`` / ``[H, W, 3|4]``, else ``ValueError``."""
     image = np.asarray(image)
     if image.ndim == 3 and image.shape[-1] == 1:
         image = image[..., 0]
@@ -521,21 +452,33 @@ def _image_to_uint8(image, what: str) -> np.ndarray:
             f"{what}: image must have shape (H, W), (H, W, 3) or (H, W, 4); got "
             f"{image.dtype}{list(image.shape)}"
         )
+    return image
+
+
+def _image_to_uint8(image, what: str) -> np.ndarray:
+    """``[H, W]`` / ``[H, W, 1|3|4]`` float in [0, 1] (or uint8) → uint8 ``[H, W(, C)]``."""
+    image = _image_array(image, what)
     if image.dtype == np.uint8:
         return image
     if not np.issubdtype(image.dtype, np.floating):
-        raise TypeError(f"{what}: image must be float in [0, 1] or uint8; got {image.dtype}")
-    return _to_uint8(image)
+        raise TypeError(
+        f"{what}: image must be float in [0, 1], uint8 or uint16 (PNG); got {image.dtype}"
+    )
+    return to_uint8(image)
 
 
 def save_image(path: PathLike, image) -> None:
     """Write an ``[H, W, 3]`` RGB or ``[H, W, 4]`` RGBA (or ``[H, W]`` grey) image atomically.
 
-    Float values are stored as 8 bits, ``round(255·clip(C, 0, 1))``; uint8 input is stored as
-    is. Row 0 is the top row. The format comes from the suffix (PNG recommended; JPEG has no
-    alpha channel).
+    Float values are stored as 8 bits, ``round(255·clip(C, 0, 1))`` (`to_uint8`); uint8 input
+    is stored as is; uint16 input is stored as a 16-bit PNG (the suffix must be ``.png``;
+    `load_image_levels` reads the same integers back). Row 0 is the top row. The format comes
+    from the suffix (PNG recommended; JPEG has no alpha channel).
     """
     path = pathlib.Path(path)
+    if np.asarray(image).dtype == np.uint16:
+        _atomic_write(path, _png16_bytes(_image_array(image, "save_image"), path))
+        return
     pixels = _image_to_uint8(image, "save_image")
     file_format = Image.registered_extensions().get(path.suffix.lower())
     if file_format is None:

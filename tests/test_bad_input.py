@@ -186,8 +186,8 @@ CLI_ROWS = {
                                 FIT + ["-o", "{tmp}/out"], 2,
                                 "diffrast: error: {tmp}/t.png: cannot read target image: "
                                 "load_image: '{tmp}/t.png' is a corrupt or truncated 16-bit PNG "
-                                "(Error -5 while decompressing data: incomplete or truncated "
-                                "stream)"),
+                                "(ChunkError: Chunk b'IDAT' too short for required 147 "
+                                "octets.)"),
     "target-not-an-image": ({"s.toml": CUBE, "t.png": b"\x89PNG\r\n\x1a\njunk"},
                             FIT + ["-o", "{tmp}/out"], 2,
                             "diffrast: error: {tmp}/t.png: cannot read target image: load_image: "

@@ -13,7 +13,7 @@ import trimesh
 from PIL import Image
 from scipy.spatial import cKDTree
 
-from diffrast.io import load_image, load_mesh, save_gif, save_image, save_mesh
+from diffrast.io import load_image, load_image_levels, load_mesh, save_gif, save_image, save_mesh
 from diffrast.mesh import Mesh, face_normals
 from diffrast.primitives import default_object, icosphere
 
@@ -449,3 +449,22 @@ def test_real_scanned_vertex_coloured_mesh(shared_dir):
                                atol=1e-2)  # units untouched (mm)
     np.testing.assert_allclose(v.max(axis=0) - v.min(axis=0),
                                [info["size_x"], info["size_y"], info["size_z"]], atol=1e-2)
+
+
+@pytest.mark.parametrize("channels", [0, 3, 4])
+def test_save_image_uint16_round_trip(tmp_path, channels):
+    """uint16 → save_image (16-bit PNG via pypng) → load_image_levels: the same integers."""
+    rng = np.random.default_rng(7)
+    shape = (5, 6) if channels == 0 else (5, 6, channels)
+    image = rng.integers(0, 65536, size=shape, dtype=np.uint16)
+    image.flat[0] = 65535
+    path = tmp_path / "deep.png"
+    save_image(path, image)
+    back = load_image_levels(path)
+    assert back.dtype == np.uint16
+    expected = np.repeat(image[..., None], 3, axis=-1) if channels == 0 else image
+    np.testing.assert_array_equal(back, expected)
+    assert np.iinfo(back.dtype).max == 65535 and back.max() == 65535
+    with pytest.raises(ValueError, match=r"save_image: .*16-bit PNG; got '.*deep\.tif'"):
+        save_image(tmp_path / "deep.tif", image)
+    assert _files(tmp_path) == ["deep.png"]
