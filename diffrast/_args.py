@@ -1,5 +1,5 @@
-"""Argument handling shared by the matrix modules (`diffrast.transforms`, `diffrast.rotations`):
-dtypes, shapes and concrete-value checks at the boundary, and small matrix builders."""
+"""Argument handling at the API boundary: dtypes, shapes, traced-or-concrete tests, value checks,
+and small matrix builders (shared by transforms, rotations, mesh, shading and render)."""
 
 from __future__ import annotations
 
@@ -46,6 +46,17 @@ def _concrete(x) -> np.ndarray | None:
         return np.asarray(x)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         return None
+
+
+def is_traced(tree) -> bool:
+    """Whether any leaf of `tree` is a JAX tracer (under jit/grad/vmap): values unknown."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
+
+
+def is_positive_int(value, *, numpy_ints: bool = False) -> bool:
+    """`value` is an int ≥ 1 (not a bool); with `numpy_ints`, NumPy integers count too."""
+    types = (int, np.integer) if numpy_ints else int
+    return isinstance(value, types) and not isinstance(value, bool) and value >= 1
 
 
 def _validate(out: Array, fn: str, *checks: tuple) -> Array:

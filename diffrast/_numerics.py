@@ -18,9 +18,9 @@ def as_float(x, dtype=None) -> Array:
 
 
 def safe_norm(v: Float[Array, "... 3"], axis: int = -1, keepdims: bool = False) -> Array:
-    """Euclidean norm with a zero (not NaN) gradient at the zero vector."""
+    """Euclidean norm, exactly 0 with a zero (not NaN) gradient where `|v|² ≤ tiny`."""
     sq = jnp.sum(v * v, axis=axis, keepdims=keepdims)
-    ok = sq > 0
+    ok = sq > jnp.finfo(v.dtype).tiny
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1)), 0)
 
 

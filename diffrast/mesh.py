@@ -19,6 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from ._args import is_traced
+from ._numerics import safe_norm
+
 __all__ = [
     "Mesh",
     "face_areas",
@@ -42,11 +45,7 @@ def _describe(x) -> str:
     return f"{np.dtype(x.dtype).name}[{','.join(str(d) for d in x.shape)}]"
 
 
-def _is_traced(x) -> bool:
-    return isinstance(x, jax.core.Tracer)
-
-
-def _as_float(x, name: str, *, scale_hint: bool = False):
+def _float_field(x, name: str, *, scale_hint: bool = False):
     """Convert ``x`` for field ``name``: floating arrays keep their dtype (float64 stays float64
     only with x64 on), lists and integer arrays become float32. With ``scale_hint`` (colours,
     textures) integer input is an error, since 0–255 values would silently be 255× too bright."""
@@ -72,7 +71,7 @@ def _as_float(x, name: str, *, scale_hint: bool = False):
 
 
 def _converter(name: str, *, scale_hint: bool = False):
-    return functools.partial(_as_float, name=name, scale_hint=scale_hint)
+    return functools.partial(_float_field, name=name, scale_hint=scale_hint)
 
 
 def _index_field(x):
@@ -94,7 +93,7 @@ def _index_field(x):
 
 def _check_finite(x, name: str) -> None:
     """Reject NaN/inf in a concrete float field (traced fields are not checked)."""
-    if x is None or _is_traced(x):
+    if x is None or is_traced(x):
         return
     a = np.asarray(x)
     finite = np.isfinite(a)
@@ -179,7 +178,7 @@ class Mesh(eqx.Module):
                 raise ValueError("Mesh(texture=...) needs uvs=... to map the texture")
         for name in ("vertices", "normals", "colors", "uvs", "texture"):
             _check_finite(getattr(self, name), name)
-        if f.shape[0] and not _is_traced(f):
+        if f.shape[0] and not is_traced(f):
             concrete = np.asarray(f)
             lo, hi = int(concrete.min()), int(concrete.max())
             if lo < 0 or hi >= n_v:
@@ -208,16 +207,10 @@ class Mesh(eqx.Module):
 # --------------------------------------------------------------------------- normals and areas
 
 
-def _safe_norm(x: Float[Array, "... 3"]) -> tuple[Float[Array, "..."], jax.Array]:
-    """``(|x|, |x| > 0)`` with a NaN-free gradient at ``x = 0`` (double-where)."""
-    sq = jnp.sum(x * x, axis=-1)
-    ok = sq > jnp.finfo(x.dtype).tiny
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1)), 0), ok
-
-
 def _safe_normalize(x: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
     """``x / |x|``, and the zero vector (with zero gradient) where ``|x| = 0``."""
-    norm, ok = _safe_norm(x)
+    norm = safe_norm(x)
+    ok = norm > 0  # safe_norm is exactly 0 where |x|² ≤ tiny, and > 0 elsewhere
     return jnp.where(ok[..., None], x / jnp.where(ok, norm, 1)[..., None], 0)
 
 
@@ -244,7 +237,7 @@ def face_normals(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Flo
 @jax.jit
 def face_areas(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, " F"]:
     """Triangle areas ``|(v1 − v0) × (v2 − v1)| / 2``, ``[F]`` (NaN-free gradient at 0)."""
-    return 0.5 * _safe_norm(_face_cross(vertices, faces))[0]
+    return 0.5 * safe_norm(_face_cross(vertices, faces))
 
 
 def _corner_angles(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, "F 3"]:
@@ -252,7 +245,7 @@ def _corner_angles(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> F
     v0, v1, v2 = _corners(vertices, faces)
     a = jnp.stack([v1 - v0, v2 - v1, v0 - v2], axis=1)  # edge leaving corner k
     b = jnp.stack([v2 - v0, v0 - v1, v1 - v2], axis=1)  # other edge leaving corner k
-    sin, _ = _safe_norm(jnp.cross(a, b))
+    sin = safe_norm(jnp.cross(a, b))
     cos = jnp.sum(a * b, axis=-1)
     ok = (sin > 0) | (cos != 0)
     return jnp.where(ok, jnp.arctan2(jnp.where(ok, sin, 0), jnp.where(ok, cos, 1)), 0)

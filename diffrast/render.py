@@ -25,11 +25,11 @@ import dataclasses
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from . import transforms as tf
+from ._args import is_positive_int, is_traced
 from ._numerics import as_float
 from .blend import hard_blend, soft_blend
 from .camera import Camera
@@ -114,7 +114,7 @@ class RenderSettings(eqx.Module):
             raise ValueError(f"RenderSettings(on_overflow=...) must be 'error' or 'flag'; got "
                              f"{on_overflow!r}")
         for name, v in (("capacity", capacity), ("chunk", chunk)):
-            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
+            if v is not None and not is_positive_int(v):
                 raise ValueError(f"RenderSettings({name}=...) must be a positive int; got {v!r}")
         for name, v in (("sigma", sigma), ("gamma", gamma)):
             check_values(v, f"RenderSettings({name}=...)", gt=0)
@@ -202,10 +202,6 @@ def _fragments_needed(scene: Scene, settings: RenderSettings) -> Float[Array, ""
     return jnp.sum(bounds.count.astype(jnp.float32))
 
 
-def _is_traced(tree) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
-
-
 def _round_capacity(n: float) -> int:
     """Round up to `2^k · (1 + j/8)` (at least 1024): at most 12.5 % waste, few distinct sizes."""
     n = max(float(n), 1024.0)
@@ -223,7 +219,7 @@ _SLOT_BYTES = 28  # tri, pixel, row, col, marker, index (int32) + valid (bool), 
 
 
 def _size_text(scene: Scene, settings: RenderSettings) -> str:
-    extra = f", sigma={float(settings.sigma):g}" if settings.mode == "soft" and not _is_traced(
+    extra = f", sigma={float(settings.sigma):g}" if settings.mode == "soft" and not is_traced(
         settings.sigma) else ""
     return f"{scene.mesh.num_faces} faces, {settings.mode} mode{extra}"
 
@@ -267,7 +263,7 @@ def plan_capacity(scene: Scene, settings: RenderSettings, margin: float = 1.25) 
     as `RenderSettings(capacity=...)` (for a batch, plan each item and take the max). Raises
     ValueError when more slots are needed than an int32 index can address.
     """
-    if _is_traced((scene, settings)):
+    if is_traced((scene, settings)):
         raise ValueError("plan_capacity needs concrete inputs: call it outside jit/vmap/grad")
     needed = float(_fragments_needed(scene, settings))
     _check_slots(scene, settings, needed * margin)
@@ -293,7 +289,7 @@ def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput
                         f"{type(settings).__name__}")
     capacity = settings.capacity
     if capacity is None:
-        if _is_traced((scene, settings)):
+        if is_traced((scene, settings)):
             capacity = _default_capacity(scene, settings)
         else:
             capacity = plan_capacity(scene, settings)

@@ -35,6 +35,7 @@ from ._args import (
     _require_nonzero,
     _rows,
     _validate,
+    is_positive_int,
 )
 from ._numerics import safe_normalize
 from .rotations import _rotate
@@ -543,7 +544,7 @@ def lecture_window(
     `nx`, `ny` are Python ints (static).
     """
     for name, value in (("nx", nx), ("ny", ny)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        if not is_positive_int(value, numpy_ints=True):
             raise ValueError(f"lecture_window: `{name}` must be a positive int, got {value!r}")
     w, h = _scalars("lecture_window", "w h", w, h)
     return _validate(
