@@ -32,10 +32,11 @@ from jaxtyping import Array, Bool, Float, Int
 
 from . import _vec as V
 from ._numerics import ramp, safe_divide, safe_normalize
+from ._scan import chunk_starts, chunked, skip_unused
+from .coverage import SoftCoverage
 from .fragments import make_fragments
 from .raster import Slots, Triangles, pixel_centres
 from .surface import Surface, shade
-from .visibility import chunk_starts, chunked, skip_unused
 
 
 def hard_blend(tris: Triangles, winner: Int[Array, " P"], surface: Surface, material, lights,
@@ -59,13 +60,25 @@ def hard_blend(tris: Triangles, winner: Int[Array, " P"], surface: Surface, mate
 
 
 def soft_blend(tris: Triangles, slots: Slots, cand: Bool[Array, " C"], inside: Bool[Array, " C"],
-               zmax: Float[Array, " P"], surface: Surface, material, lights, *, width: int,
-               height: int, chunk: int, sigma, gamma, eps, near, far, background,
-               background_depth):
-    """SoftRas aggregation (see the module docstring); returns `(rgb, alpha, depth, normal)`."""
+               zmax: Float[Array, " P"], surface: Surface, material, lights, *,
+               soft: SoftCoverage, chunk: int, background: Float[Array, "3"]):
+    """SoftRas aggregation (see the module docstring).
+
+    **Arguments:**
+
+    - `tris`, `slots`: the window-space triangles `[T]` and fragment slots `[C]`.
+    - `cand`, `inside`, `zmax`: `visibility.soft_candidates`' outputs (`[C]`, `[C]`, `[P]`).
+    - `surface`, `material`, `lights`: the shading inputs (`surface.shade`).
+    - `soft`: the coverage model (σ, γ, eps, depth normalisation, background depth, W × H).
+    - `chunk`: slots per scan step; `background`: the background colour `[3]`.
+
+    **Returns:**
+
+    `(rgb[P 3], alpha[P], depth[P], normal[P 3])`, `P = W·H` pixels in image order.
+    """
+    width, height, gamma = soft.width, soft.height, soft.gamma
     num_pixels = width * height
     dtype = tris.area2.dtype
-    px_to_ndc2 = (2.0 / min(width, height)) ** 2
     zmax = jax.lax.stop_gradient(zmax)
     xs = (chunked(slots.tri, chunk), chunked(slots.row, chunk), chunked(slots.col, chunk),
           chunked(slots.pixel, chunk), chunked(cand, chunk), chunked(inside, chunk))
@@ -74,11 +87,9 @@ def soft_blend(tris: Triangles, slots: Slots, cand: Bool[Array, " C"], inside: B
         tri, row, col, pixel, ok, ins = x
         px, py = pixel_centres(row, col, height, dtype)
         frags = make_fragments(tris, tri, px, py, ins, distance=True)
-        arg = frags.signed_dist2 * px_to_ndc2 / sigma
-        coverage = ramp(jax.nn.sigmoid(arg) - eps) / (1 - eps)
-        log_uncovered = -ramp(jax.nn.softplus(arg) + jnp.log1p(-eps))
+        coverage, log_uncovered = soft.coverage(frags.signed_dist2)
         rgb, normal, depth = shade(surface, frags, material, lights)
-        zn = (far - depth) / (far - near)
+        zn = soft.normalised_depth(depth)
         shift = zmax.at[pixel].get(mode="fill", fill_value=0)
         expo = jnp.where(ok, -ramp(-(zn - shift) / gamma, -30.0), 0)
         wgt = jnp.where(ok, coverage * jnp.exp(expo), 0)
@@ -98,7 +109,7 @@ def soft_blend(tris: Triangles, slots: Slots, cand: Bool[Array, " C"], inside: B
     # standard scene: fwd+bwd 633 -> 600 ms, XLA compile 11.0 -> 9.9 s, 120 -> 99 MB.
     step = jax.checkpoint(skip_unused(jax.checkpoint(body), slots.used))
     acc, _ = jax.lax.scan(step, acc0, (chunk_starts(slots, chunk), xs))
-    w_bg = jnp.exp((background_depth - zmax) / gamma)
+    w_bg = jnp.exp((soft.background_depth - zmax) / gamma)
     total = acc[:, 3] + w_bg
     rgb = (acc[:, :3] + w_bg[:, None] * background) / total[:, None]
     alpha = -jnp.expm1(acc[:, 8])

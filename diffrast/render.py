@@ -21,25 +21,32 @@ refused with a ValueError that states the estimate, before anything is allocated
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from . import transforms as tf
 from ._args import is_positive_int, is_traced
 from ._numerics import as_float
 from .blend import hard_blend, soft_blend
 from .camera import Camera
-from .mesh import Mesh, vertex_normals
-from .raster import expand_fragments, pixel_bounds, setup_triangles
+from .capacity import _check_memory, _default_capacity, plan_capacity, radius_px, soft_coverage
+from .capacity import _fragments_needed as _fragments_needed  # read by benchmarks.run.plan
+from .capacity import estimate_memory as estimate_memory
+from .mesh import Mesh
+from .raster import expand_fragments, pixel_bounds
 from .shading import Material, check_lights, check_values
-from .surface import SHADING_MODES, fragment_depth, prepare_surface
+from .surface import SHADING_MODES, prepare_surface
+from .triangles import window_triangles, world_mesh
 from .visibility import soft_candidates, zbuffer
 
 MODES = ("hard", "soft")
+
+# Refuse a render whose estimated memory exceeds this many bytes (module-level: set
+# `diffrast.render.MEMORY_LIMIT` to allow more). The estimate counts the per-pixel buffers
+# (images, z-buffer / soft accumulators, their gradients' copies) and the fragment slots.
+MEMORY_LIMIT = 8 * 2**30
 
 
 class Scene(eqx.Module):
@@ -160,124 +167,6 @@ class RenderOutput(eqx.Module):
     overflow: Bool[Array, ""]
 
 
-def _radius_px(settings: RenderSettings, width: int, height: int):
-    """Soft cut-off radius in pixels: `sqrt(σ·ln(1/eps − 1))` NDC units, 0 for hard."""
-    if settings.mode == "hard":
-        return jnp.zeros((), settings.sigma.dtype)
-    r_ndc = jnp.sqrt(settings.sigma * jnp.log(1 / settings.eps - 1))
-    return r_ndc * (min(width, height) / 2)
-
-
-def _world_mesh(scene: Scene) -> Mesh:
-    """`scene.mesh` with its faces counter-clockwise seen from outside *in the world*.
-
-    A mirroring model (`det(model[:3, :3]) < 0`) reverses every face's winding, as
-    `transform_mesh` does, so rendering with `model` equals rendering
-    `transform_mesh(mesh, model)` (back-face culling and face normals included). Vertex
-    normals are taken from the object-space mesh before the flip (then mapped by the normal
-    matrix), so they stay outward too.
-    """
-    mesh = scene.mesh
-    mirror = jnp.linalg.det(scene.model[:3, :3]) < 0
-    normals = mesh.normals if mesh.normals is not None else vertex_normals(mesh.vertices,
-                                                                           mesh.faces)
-    faces = jnp.where(mirror, mesh.faces[:, ::-1], mesh.faces)
-    return dataclasses.replace(mesh, faces=faces, normals=normals)
-
-
-def _triangles(scene: Scene, settings: RenderSettings, mesh: Mesh | None = None):
-    cam = scene.camera
-    mesh = _world_mesh(scene) if mesh is None else mesh
-    world = tf.transform_points(scene.model, mesh.vertices)
-    clip = tf.transform_points_homogeneous(cam.projection @ cam.view, world)
-    return setup_triangles(clip, mesh.faces, cam.width, cam.height, settings.cull_backfaces,
-                           exact=settings.mode == "hard")
-
-
-@eqx.filter_jit
-def _fragments_needed(scene: Scene, settings: RenderSettings) -> Float[Array, ""]:
-    cam = scene.camera
-    tris = _triangles(scene, settings)
-    bounds = pixel_bounds(tris, cam.width, cam.height, _radius_px(settings, cam.width, cam.height))
-    return jnp.sum(bounds.count.astype(jnp.float32))
-
-
-def _round_capacity(n: float) -> int:
-    """Round up to `2^k · (1 + j/8)` (at least 1024): at most 12.5 % waste, few distinct sizes."""
-    n = max(float(n), 1024.0)
-    k = math.floor(math.log2(n)) - 3
-    step = 1 << k
-    return step * math.ceil(n / step)
-
-
-# Refuse a render whose estimated memory exceeds this many bytes (module-level: set
-# `diffrast.render.MEMORY_LIMIT` to allow more). The estimate counts the per-pixel buffers
-# (images, z-buffer / soft accumulators, their gradients' copies) and the fragment slots.
-MEMORY_LIMIT = 8 * 2**30
-_INT32_MAX = 2**31 - 1
-_SLOT_BYTES = 28  # tri, pixel, row, col, marker, index (int32) + valid (bool), per slot
-
-
-def _size_text(scene: Scene, settings: RenderSettings) -> str:
-    extra = f", sigma={float(settings.sigma):g}" if settings.mode == "soft" and not is_traced(
-        settings.sigma) else ""
-    return f"{scene.mesh.num_faces} faces, {settings.mode} mode{extra}"
-
-
-def _check_slots(scene: Scene, settings: RenderSettings, slots: float) -> None:
-    """Slot indices are int32: more than 2^31 − 1 slots cannot be laid out (it used to end in
-    an OverflowError deep inside the rasterizer)."""
-    if slots > _INT32_MAX:
-        raise ValueError(
-            f"render: image {scene.camera.width}x{scene.camera.height} needs {slots:.3g} "
-            f"fragment slots ({_size_text(scene, settings)}), "
-            f"more than the {_INT32_MAX} an int32 slot index can address; render a smaller "
-            f"image or mesh, or lower sigma/eps (soft mode)")
-
-
-def estimate_memory(scene: Scene, settings: RenderSettings, capacity: int) -> int:
-    """Estimated bytes of one render's per-pixel buffers and `capacity` fragment slots."""
-    cam = scene.camera
-    itemsize = jnp.dtype(scene.mesh.vertices.dtype).itemsize
-    per_pixel = (24 if settings.mode == "hard" else 48) * itemsize
-    return cam.width * cam.height * per_pixel + capacity * _SLOT_BYTES
-
-
-def _check_memory(scene: Scene, settings: RenderSettings, capacity: int) -> None:
-    _check_slots(scene, settings, capacity)
-    need = estimate_memory(scene, settings, capacity)
-    if need > MEMORY_LIMIT:
-        cam = scene.camera
-        raise ValueError(
-            f"render: image {cam.width}x{cam.height} needs an estimated {need / 2**30:.1f} GiB "
-            f"({_size_text(scene, settings)}, {jnp.dtype(scene.mesh.vertices.dtype).name}, "
-            f"{capacity} fragment slots), over the limit of "
-            f"{MEMORY_LIMIT / 2**30:.1f} GiB (diffrast.render.MEMORY_LIMIT); render a smaller "
-            f"image")
-
-
-def plan_capacity(scene: Scene, settings: RenderSettings, margin: float = 1.25) -> int:
-    """Fragment slots for this scene: `needed · margin`, rounded up to `2^k · (1 + j/8)`.
-
-    Needs concrete (untraced) inputs; call it outside `jit`/`vmap`/`grad` and pass the result
-    as `RenderSettings(capacity=...)` (for a batch, plan each item and take the max). Raises
-    ValueError when more slots are needed than an int32 index can address.
-    """
-    if is_traced((scene, settings)):
-        raise ValueError("plan_capacity needs concrete inputs: call it outside jit/vmap/grad")
-    needed = float(_fragments_needed(scene, settings))
-    _check_slots(scene, settings, needed * margin)
-    return _round_capacity(needed * margin)
-
-
-def _default_capacity(scene: Scene, settings: RenderSettings) -> int:
-    num_pixels = scene.camera.width * scene.camera.height
-    num_tris = 2 * scene.mesh.faces.shape[0]
-    if settings.mode == "hard":
-        return _round_capacity(4 * num_pixels + 2 * num_tris)
-    return _round_capacity(16 * num_pixels + 4 * num_tris)
-
-
 def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput:
     """Render `scene` (see the module docstring for the stages and the capacity rule)."""
     if settings is None:
@@ -295,7 +184,7 @@ def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput
             capacity = plan_capacity(scene, settings)
     chunk = min(settings.chunk, capacity)
     capacity = chunk * math.ceil(capacity / chunk)
-    _check_memory(scene, settings, capacity)  # before anything is allocated
+    _check_memory(scene, settings, capacity, MEMORY_LIMIT)  # before anything is allocated
     return _render(scene, settings, capacity, chunk)
 
 
@@ -304,9 +193,9 @@ def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -
     cam = scene.camera
     width, height = cam.width, cam.height
     cull = settings.cull_backfaces
-    mesh = _world_mesh(scene)
-    tris = _triangles(scene, settings, mesh)
-    radius = _radius_px(settings, width, height)
+    mesh = world_mesh(scene)
+    tris = window_triangles(scene, settings, mesh)
+    radius = radius_px(scene, settings)
     slots = expand_fragments(pixel_bounds(tris, width, height, radius), width, height, capacity)
     surface = prepare_surface(mesh, scene.model, cam, scene.material, scene.lights,
                               settings.shading, two_sided=not cull, tris=tris,
@@ -317,17 +206,11 @@ def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -
         rgb, alpha, depth, normal, face = hard_blend(tris, winner, surface, scene.material,
                                                      scene.lights, width, height, background)
     else:
-        def depth_of(frags):
-            return (cam.far - fragment_depth(surface, frags)) / (cam.far - cam.near)
-
-        cand, inside, zmax = soft_candidates(tris, slots, width, height, chunk, radius,
-                                             depth_of, settings.background_depth)
+        soft = soft_coverage(scene, settings)
+        cand, inside, zmax = soft_candidates(tris, slots, surface, soft, chunk)
         rgb, alpha, depth, normal = soft_blend(
             tris, slots, cand, inside, zmax, surface, scene.material, scene.lights,
-            width=width, height=height, chunk=chunk, sigma=settings.sigma, gamma=settings.gamma,
-            eps=settings.eps,
-            near=cam.near, far=cam.far, background=background,
-            background_depth=settings.background_depth)
+            soft=soft, chunk=chunk, background=background)
         face = jnp.full((width * height,), -1, jnp.int32)
     if settings.on_overflow == "error":
         rgb = eqx.error_if(

@@ -1,6 +1,6 @@
 """Visibility: the discrete decisions, all under `stop_gradient`.
 
-* `zbuffer` — the lecture's z-buffer over fragment slots: for each pixel the nearest covering
+* `zbuffer` — the z-buffer over fragment slots: for each pixel the nearest covering
   triangle (depth test on NDC z with GL_LESS; ties keep the smaller triangle index, i.e. the
   face drawn first).
 * `soft_candidates` — for the soft z-buffer: every (pixel, triangle) pair whose pixel centre
@@ -18,37 +18,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from ._scan import chunk_starts, chunked, skip_unused
+from .coverage import SoftCoverage
 from .fragments import make_fragments
 from .raster import Slots, Triangles, covers, gather_corners, pixel_centres
-
-
-def chunked(x: Array, chunk: int) -> Array:
-    """Reshape a `[C, ...]` slot array to `[C // chunk, chunk, ...]`."""
-    return x.reshape((x.shape[0] // chunk, chunk) + x.shape[1:])
-
-
-def chunk_starts(slots: Slots, chunk: int) -> Int[Array, " K"]:
-    """First slot index of every chunk (for skipping chunks past `slots.used`)."""
-    return jnp.arange(0, slots.tri.shape[0], chunk, dtype=jnp.int32)
-
-
-def skip_unused(body, used):
-    """Wrap a scan body `(carry, (start, x)) -> (carry, y)` so that chunks starting at or past
-    `used` return the carry unchanged (and zeros for `y`) without doing the work.
-
-    Slots are filled from the front, so these chunks hold no valid slot; the planned capacity
-    margin then costs memory and little time (docs/DESIGN.md, "Skip empty work"; under `vmap`
-    the cond becomes a select and both branches run, which is still correct).
-    """
-    def wrapped(carry, xs):
-        start, x = xs
-        out_shape = jax.eval_shape(body, carry, x)[1]
-
-        def skip(c, _):
-            return c, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), out_shape)
-
-        return jax.lax.cond(start < used, body, skip, carry, x)
-    return wrapped
+from .surface import Surface, fragment_depth
 
 
 def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
@@ -99,20 +73,30 @@ def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
 def soft_candidates(
     tris: Triangles,
     slots: Slots,
-    width: int,
-    height: int,
+    surface: Surface,
+    soft: SoftCoverage,
     chunk: int,
-    radius_px: Float[Array, ""],
-    depth_of,
-    background_depth: Float[Array, ""],
 ) -> tuple[Bool[Array, " C"], Bool[Array, " C"], Float[Array, " P"]]:
     """Pairs within the soft cut-off, their inside flags, and each pixel's softmax shift.
 
-    `depth_of(frags)` returns the normalised inverse depth `z_norm ∈ [0, 1]` (1 at the near
-    plane) of fragments; the shift is `max(background_depth, max z_norm)` per pixel.
+    **Arguments:**
+
+    - `tris`: the window-space triangles `[T]` (`raster.setup_triangles`).
+    - `slots`: the fragment slots `[C]` (`raster.expand_fragments`), `C` a multiple of `chunk`.
+    - `surface`: the shading inputs (`surface.prepare_surface`), for the fragments' depth.
+    - `soft`: the coverage model (cut-off radius, depth normalisation, background depth).
+    - `chunk`: slots per scan step.
+
+    **Returns:**
+
+    `(cand[C], inside[C], zmax[P])`: whether each slot is a candidate (centre inside or within
+    the cut-off radius, depth in the view volume), whether its centre is inside, and per pixel
+    `max(background_depth, max z_norm)` with `z_norm = soft.normalised_depth(depth)`. No
+    gradient flows through any of them.
     """
     tris = jax.lax.stop_gradient(tris)
-    r2 = jax.lax.stop_gradient(radius_px) ** 2
+    width, height = soft.width, soft.height
+    r2 = jax.lax.stop_gradient(soft.radius_px()) ** 2
     num_pixels = width * height
     dtype = tris.area2.dtype
     xs = (chunked(slots.tri, chunk), chunked(slots.row, chunk), chunked(slots.col, chunk),
@@ -125,11 +109,11 @@ def soft_candidates(
         frags = make_fragments(tris, tri, px, py, inside, distance=True, ndc_depth=True)
         near_enough = inside | (-frags.signed_dist2 <= r2)
         cand = valid & near_enough & (frags.z_ndc >= -1) & (frags.z_ndc <= 1)
-        zn = jax.lax.stop_gradient(depth_of(frags))
+        zn = jax.lax.stop_gradient(soft.normalised_depth(fragment_depth(surface, frags)))
         zmax = zmax.at[pixel].max(jnp.where(cand, zn, -jnp.inf), mode="drop")
         return zmax, (cand, inside)
 
-    zmax0 = jnp.full((num_pixels,), background_depth, dtype)
+    zmax0 = jnp.full((num_pixels,), soft.background_depth, dtype)
     zmax, (cand, inside) = jax.lax.scan(skip_unused(body, slots.used),
                                         jax.lax.stop_gradient(zmax0),
                                         (chunk_starts(slots, chunk), xs))
