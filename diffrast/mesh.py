@@ -1,8 +1,8 @@
 """Triangle meshes: the `Mesh` container, face/vertex normals, merging and transforming.
 
 Conventions (docs/DESIGN.md): faces are counter-clockwise seen from the outside, so the face
-normal of ``(v0, v1, v2)`` is ``normalize((v1 − v0) × (v2 − v1))`` (the lecture's
-``e1 × e2 / |e1 × e2|`` with ``e1 = v2 − v1``, ``e2 = v3 − v2`` in its 1-based numbering).
+normal of ``(v0, v1, v2)`` is ``normalize((v1 − v0) × (v2 − v1))`` (``e1 × e2 / |e1 × e2|`` with
+``e1 = v1 − v0``, ``e2 = v2 − v1``).
 Every function follows the floating dtype of its inputs and is jit/vmap/grad-compatible.
 """
 
@@ -262,7 +262,7 @@ def vertex_normals(
     Args:
         vertices: ``[V, 3]`` positions.
         faces: ``[F, 3]`` CCW vertex indices.
-        weighting: ``"uniform"`` — the lecture's rule ``Σ n_f / |Σ n_f|`` over the unit normals
+        weighting: ``"uniform"`` — ``Σ n_f / |Σ n_f|`` over the unit normals
             of the faces sharing the vertex; ``"area"`` — each face weighted by its area;
             ``"angle"`` — each face weighted by its interior angle at the vertex.
 

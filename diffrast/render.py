@@ -90,7 +90,7 @@ class RenderSettings(eqx.Module):
     temperature (normalised depth units); `eps` coverage cut-off (pairs with `D < eps` outside
     the triangle are skipped: radius `sqrt(σ·ln(1/eps − 1))`); `background` RGB;
     `background_depth` the background's normalised depth in the softmax (SoftRas' ε);
-    `cull_backfaces` drop faces with clockwise window winding (the lecture's `vp·n > 0`);
+    `cull_backfaces` drop faces with clockwise window winding (`vp·n > 0`, vp the view vector);
     `capacity` fragment slots (None: planned, see the module docstring); `chunk` slots per scan
     step (memory/speed trade-off); `on_overflow` `"error"` (raise) or `"flag"` (only report
     `RenderOutput.overflow`, for drivers that re-plan).
