@@ -301,7 +301,8 @@ def main(argv: Sequence[str] | None = None, *, commands: Sequence = ()) -> int:
 
 
 def run(commands: Sequence = ()) -> None:
-    """A console entry point: `main(commands=commands)`, then exit. After Ctrl-C or SIGTERM (exit 130/143)
+    """A console entry point: `main(commands=commands)`, then exit. After Ctrl-C or SIGTERM
+    (exit 130/143)
     the interpreter's teardown is skipped (`os._exit`, after flushing): a second Ctrl-C can
     interrupt XLA mid-compilation, and tearing down its state then can crash the process."""
     code = main(commands=commands)

@@ -40,7 +40,7 @@ import diffrast as dr
 
 from . import driver
 from .objective import LossConfig, Objective, Target, residual_fn
-from .params import Free, Params
+from .params import Params
 from .solvers import is_least_squares, make_solver
 from .uncertainty import Uncertainty, from_jacobian, jacobian, user_jacobian
 

@@ -5,7 +5,6 @@ Every builder is cached, so the tests that share a problem share its compiled so
 
 import functools
 
-import jax.numpy as jnp
 import numpy as np
 
 import diffrast as dr

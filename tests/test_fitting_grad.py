@@ -37,7 +37,8 @@ def tiny():
         transform=sf.TransformSpec(scale=(1.0, 0.8, 0.6), rotation=(1.0, 2.0, 0.5, 25.0)),
         camera=sf.CameraSpec(eye=(0.5, 0.8, 3.0), fov_y=50.0, width=16, height=16),
         render=sf.RenderSpec(mode="soft", sigma=2e-3, gamma=5e-2))
-    params, _, base = params_for(spec, "pose,light[1].position,light.intensity,material", dtype=jnp.float64)
+    params, _, base = params_for(spec, "pose,light[1].position,light.intensity,material",
+                                 dtype=jnp.float64)
     settings = dr.RenderSettings(mode="soft", shading="phong", sigma=2e-3, gamma=5e-2)
     rng = np.random.default_rng(0)
     objective = ft.Objective.create(params, [rng.uniform(size=(16, 16, 4))], settings,

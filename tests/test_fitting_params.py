@@ -1,7 +1,6 @@
 """Parameterisations: reparameterisation round trips, `Free` selections and binding."""
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp

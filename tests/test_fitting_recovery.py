@@ -54,7 +54,8 @@ def test_noise_free_recovery_of_pose_light_and_material(problem):
     params, objective, y_init, _ = problem
     deg0, dist0, light0, _ = _errors(params, y_init, params.y0())
     assert deg0 == pytest.approx(20.0) and dist0 == pytest.approx(0.19, rel=1e-6)
-    result = ft.fit_objective(objective, solver="lm", steps=40, y0=y_init, patience=6, loss_rtol=1e-14,
+    result = ft.fit_objective(objective, solver="lm", steps=40, y0=y_init, patience=6,
+                              loss_rtol=1e-14,
                     uncertainty=False, progress=False)
     deg, dist, light, material = _errors(params, result.y, params.y0())
     assert deg < 0.1, f"rotation error {deg} deg"
@@ -87,6 +88,7 @@ def test_steps_and_annealing_do_not_recompile(problem):
     ft.fit_objective(objective, steps=2, y0=y_init, uncertainty=False, progress=False)
     before = ft.trace_count()
     schedule = [(1e-4, 1e-3, 2), (5e-5, 3e-4, 2)]  # σ, γ are array leaves
-    result = ft.fit_objective(objective, schedule=schedule, y0=y_init, uncertainty=False, progress=False)
+    result = ft.fit_objective(objective, schedule=schedule, y0=y_init, uncertainty=False,
+                              progress=False)
     assert ft.trace_count() == before
     assert result.stage_ends == [2, 4] and len(result.losses) == 4

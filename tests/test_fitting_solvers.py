@@ -7,7 +7,7 @@ import pytest
 import diffrast as dr
 import fitting as ft
 from fitting.app.outputs import write_outputs
-from fitting.app.scenes import settings_from_spec
+from fitting.app.scenes import scene_from_spec
 from helpers import params_for
 from diffrast import scene_file as sf
 
@@ -31,7 +31,8 @@ def problem():
 
 def test_lm_recovers_light_position_and_material_in_hard_mode(problem):
     params, objective, y_init, _ = problem
-    result = ft.fit_objective(objective, solver="lm", steps=30, y0=y_init, patience=6, loss_rtol=1e-16,
+    result = ft.fit_objective(objective, solver="lm", steps=30, y0=y_init, patience=6,
+                              loss_rtol=1e-16,
                     uncertainty=False, progress=False)
     got, true = result.values(), result.values(np.zeros(params.size))
     light = np.linalg.norm([got[f"lights[1].position[{i}]"] - true[f"lights[1].position[{i}]"]
@@ -61,7 +62,8 @@ def test_huber_resists_outliers(problem):
     y0 = np.zeros(params.size)
 
     def error(obj):
-        r = ft.fit_objective(obj, solver="lm", steps=12, patience=4, uncertainty=False, progress=False)
+        r = ft.fit_objective(obj, solver="lm", steps=12, patience=4, uncertainty=False,
+                             progress=False)
         return max(abs(a - b) for a, b in zip(r.values().values(), r.values(y0).values()))
 
     huber = ft.Objective(objective.params, objective.with_targets([corrupted]).targets,
@@ -109,7 +111,7 @@ def test_per_vertex_colours_with_adam(tmp_path):
     rng = np.random.default_rng(0)
     y_true = rng.standard_normal(params.size)
     objective = ft.Objective.create(params, [np.zeros((20, 20, 3))],
-                                    settings_from_spec(spec, dtype=jnp.float64))
+                                    scene_from_spec(spec, dtype=jnp.float64)[1])
     target = ft.synthesize(objective, "adam", y_true)[0][..., :3]
     objective = objective.with_targets([target])
     result = ft.fit_objective(objective, solver="adam", steps=60, learning_rate=0.1, patience=60,

@@ -68,13 +68,15 @@ are never numbers, and NaN or infinite values are rejected. ``width``, ``height`
 ``subdivisions`` must be integers.
 
 Public API: :class:`SceneSpec` (the validated values, JSON-able through ``to_dict()``),
-:func:`load_scene_file`, :func:`parse_scene`, :func:`build_scene`, :func:`dump_scene_file`,
+:func:`load_scene_file`, :func:`parse_scene`, :func:`build_scene` (cameras:
+:func:`build_camera`), :func:`dump_scene_file`,
 :func:`default_scene`, :func:`with_overrides` and :func:`parse_size`.
 
 The package: ``_schema`` (the value types, names and keys), ``_parse`` (validation),
 ``_build`` (diffrast objects), ``_write`` (TOML through tomli-w).
 """
 
+from ._build import build_camera as build_camera
 from ._build import build_scene as build_scene
 from ._parse import load_scene_file as load_scene_file
 from ._parse import parse_scene as parse_scene
@@ -121,6 +123,7 @@ __all__ = [
     "BUILTINS",
     "load_scene_file",
     "parse_scene",
+    "build_camera",
     "build_scene",
     "dump_scene_file",
     "scene_to_toml",

@@ -9,12 +9,12 @@ import jax
 import jax.numpy as jnp
 
 from .. import transforms
-from ..camera import Camera
+from ..camera import OrthographicCamera, PerspectiveCamera
 from ..io import load_mesh
 from ..primitives import cube, default_object, icosphere, torus
 from ..render import RenderSettings, Scene
 from ..shading import AmbientLight, DirectionalLight, Material, PointLight
-from ._schema import MeshSpec, SceneFileError, SceneSpec
+from ._schema import CameraSpec, MeshSpec, SceneFileError, SceneSpec
 
 
 def _build_mesh(spec: MeshSpec, dtype):
@@ -47,6 +47,24 @@ def _build_mesh(spec: MeshSpec, dtype):
     return mesh
 
 
+def build_camera(c: CameraSpec, *, dtype=None):
+    """The camera of a ``[camera]`` table: a `diffrast.PerspectiveCamera` or
+    `diffrast.OrthographicCamera`, whose eye, target, up and lens are array leaves (so a fit
+    can free them); every float is ``dtype`` (default float32)."""
+    dtype = jnp.float32 if dtype is None else dtype
+
+    def arr(x):
+        return jnp.asarray(x, dtype=dtype)
+
+    if c.projection == "perspective":
+        return PerspectiveCamera(arr(c.eye), arr(c.target), arr(c.up), fov_y=arr(c.fov_y),
+                                 near=arr(c.near), far=arr(c.far), width=c.width,
+                                 height=c.height)
+    return OrthographicCamera(arr(c.eye), arr(c.target), arr(c.up),
+                              height_world=arr(c.ortho_height), near=arr(c.near),
+                              far=arr(c.far), width=c.width, height=c.height)
+
+
 def build_scene(spec: SceneSpec, *, dtype=None):
     """Turn a :class:`SceneSpec` into ``(diffrast.Scene, diffrast.RenderSettings)``.
 
@@ -68,17 +86,7 @@ def build_scene(spec: SceneSpec, *, dtype=None):
         transforms.scale(arr(tr.scale)),
     )
 
-    c = spec.camera
-    if c.projection == "perspective":
-        camera = Camera.look_at(
-            arr(c.eye), arr(c.target), arr(c.up), fov_y=arr(c.fov_y), near=arr(c.near),
-            far=arr(c.far), width=c.width, height=c.height,
-        )
-    else:
-        camera = Camera.orthographic_look_at(
-            arr(c.eye), arr(c.target), arr(c.up), height_world=arr(c.ortho_height),
-            near=arr(c.near), far=arr(c.far), width=c.width, height=c.height,
-        )
+    camera = build_camera(spec.camera, dtype=dtype)
 
     lights = []
     for light in spec.lights:

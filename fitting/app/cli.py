@@ -14,9 +14,9 @@ The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG,
 table is the k-th target's camera (default: the scene's camera for all; only the scene's
 camera can be free). `--free` names (see `fitting.app.free`) become `fitting.Free`
 selections once; the fit is `fitting.fit`. `--mode auto` fits in soft mode when the pose or
-the camera is free (silhouettes need it), in the scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
-perturbations from `--seed`) together (`jax.lax.map`) and keeps the best. Outputs: see
-`fitting.outputs`. Return codes: 0 success, 1 an output could not be written, 2 a usage error
+the camera is free (silhouettes need it), in the scene's own mode otherwise. `--starts K`
+runs K starts (the initial guess and K−1 random perturbations from `--seed`) together
+(`jax.lax.map`) and keeps the best. Outputs: see `fitting.app.outputs`. Return codes: 0 success, 1 an output could not be written, 2 a usage error
 (invalid scene or camera file, unreadable target, a target whose size differs from its
 camera, an unknown free parameter).
 """

@@ -1,8 +1,9 @@
 """Scene files ↔ fittable scenes: the application's adapter to `diffrast.scene_file`.
 
-`scene_from_spec(spec)` builds the `diffrast.Scene` and `RenderSettings` of a scene file with
-a *parametric* camera (`diffrast.PerspectiveCamera` / `OrthographicCamera`: eye, target, up
-and the lens are array leaves), so a fit can free any of them. `fitted_spec(spec, result)`
+`scene_from_spec(spec)` builds the `diffrast.Scene` and `RenderSettings` of a scene file in
+JAX's default float; its camera is parametric (`diffrast.PerspectiveCamera` /
+`OrthographicCamera`: eye, target, up and the lens are array leaves), so a fit can free any
+of them. `fitted_spec(spec, result)`
 writes the fitted free leaves back into the schema: `model` → `[transform]` (decomposed into
 translation, rotation axis + degrees and scale), `camera.*` → `[camera]`, `lights[i].*` →
 `[[light]]`, `material.*` → `[material]`. Per-vertex colours and textures do not fit the
@@ -22,7 +23,7 @@ import numpy as np
 import diffrast as dr
 from diffrast import scene_file as sf
 
-__all__ = ["camera_from_spec", "scene_from_spec", "settings_from_spec", "decompose_model",
+__all__ = ["camera_from_spec", "scene_from_spec", "decompose_model",
            "rotation_axis_degrees", "fitted_spec", "fitted_mesh", "MESH_LEAVES"]
 
 MESH_LEAVES = ("mesh.colors", "mesh.texture")
@@ -36,32 +37,13 @@ def _dtype(dtype):
 
 def camera_from_spec(c: sf.CameraSpec, *, dtype=None) -> dr.AbstractCamera:
     """The parametric camera of a `[camera]` table (`dtype` default: JAX's default float)."""
-    arr = lambda x: jnp.asarray(x, _dtype(dtype))  # noqa: E731
-    if c.projection == "perspective":
-        return dr.PerspectiveCamera(arr(c.eye), arr(c.target), arr(c.up), fov_y=arr(c.fov_y),
-                                    near=arr(c.near), far=arr(c.far), width=c.width,
-                                    height=c.height)
-    return dr.OrthographicCamera(arr(c.eye), arr(c.target), arr(c.up),
-                                 height_world=arr(c.ortho_height), near=arr(c.near),
-                                 far=arr(c.far), width=c.width, height=c.height)
+    return sf.build_camera(c, dtype=_dtype(dtype))
 
 
 def scene_from_spec(spec: sf.SceneSpec, *, dtype=None) -> tuple[dr.Scene, dr.RenderSettings]:
-    """`(scene, settings)` of a scene file, the camera parametric (see the module docstring)."""
-    dtype = _dtype(dtype)
-    scene, settings = sf.build_scene(spec, dtype=dtype)
-    camera = camera_from_spec(spec.camera, dtype=dtype)
-    return dataclasses.replace(scene, camera=camera), settings
-
-
-def settings_from_spec(spec: sf.SceneSpec, *, dtype=None) -> dr.RenderSettings:
-    """The `diffrast.RenderSettings` of a scene file's `[render]` table."""
-    dtype = _dtype(dtype)
-    r = spec.render
-    return dr.RenderSettings(mode=r.mode, shading=r.shading, sigma=jnp.asarray(r.sigma, dtype),
-                             gamma=jnp.asarray(r.gamma, dtype),
-                             background=jnp.asarray(r.background, dtype),
-                             cull_backfaces=r.cull_backfaces)
+    """`(scene, settings)` of a scene file in JAX's default float (`dtype`), the camera
+    parametric (`diffrast.scene_file.build_camera`)."""
+    return sf.build_scene(spec, dtype=_dtype(dtype))
 
 
 def decompose_model(M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
