@@ -1,11 +1,11 @@
 """The bad-input table of docs/BAD_INPUT.md, one test per CLI row, run as a user would.
 
 Each row runs ``python -m fitting.app ...`` (the ``diffrast`` command) in a subprocess (an
-8x8 image at most, so no row compiles much) and checks the exit code, that stderr is exactly one line ``diffrast: error:
-...`` (the text in the table) without a traceback, and that nothing is left behind: no output
-file, no hidden temporary file. Rows of the table that are about the Python API name the
-existing test that checks them; `test_table_names_every_row` keeps the table and this file
-in step.
+8x8 image at most, so no row compiles much) and checks the exit code, that stderr is exactly
+one line ``diffrast: error: ...`` (the text in the table) without a traceback, and that
+nothing is left behind: no output file, no hidden temporary file. Rows of the table that are
+about the Python API name the existing test that checks them; `test_table_names_every_row`
+keeps the table and this file in step.
 """
 
 from __future__ import annotations
