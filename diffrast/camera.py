@@ -49,16 +49,10 @@ class AbstractCamera(eqx.Module):
     `Camera` stores the two matrices; `PerspectiveCamera`, `OrthographicCamera` and
     `OpenCVCamera` store the parameters users fit (eye, target, field of view, focal length…)
     as array leaves and compute the matrices from them, so a fit can free any of them with
-    `eqx.tree_at`-style selectors and get exact gradients.
+    `eqx.tree_at`-style selectors and get exact gradients. Every subclass provides the
+    values above as fields or properties (they are not declared here, so each subclass
+    chooses which are fields, and `dataclasses.replace(camera, fov_y=...)` works).
     """
-
-    view: eqx.AbstractVar[Float[Array, "4 4"]]
-    projection: eqx.AbstractVar[Float[Array, "4 4"]]
-    near: eqx.AbstractVar[Float[Array, ""]]
-    far: eqx.AbstractVar[Float[Array, ""]]
-    eye: eqx.AbstractVar[Float[Array, "3"]]
-    width: eqx.AbstractVar[int]
-    height: eqx.AbstractVar[int]
 
     def to_opencv(self):
         """`(K, R, t)` of this (perspective) camera in OpenCV's conventions."""
@@ -324,14 +318,15 @@ class OpenCVCamera(AbstractCamera):
 
     **Arguments:**
 
-    - `K`: `[3 3]` intrinsics `[[fx, s, cx], [0, fy, cy], [0, 0, 1]]` (pixels, pixel centres at
-      integers); stored as `focal = (fx, fy)`, `principal = (cx, cy)` and `skew = s`.
-    - `R`, `t`: `[3 3]`, `[3]` extrinsics, `x_cam = R @ x_world + t` in OpenCV's camera frame
-      (x right, y down, z forward); stored as the rigid `world_to_camera` `[4 4]`.
+    - `focal`: `[2]` `(fx, fy)` in pixels; `principal`: `[2]` `(cx, cy)` in pixels (pixel
+      centres at integers); `skew`: `[]` the `K[0, 1]` entry (default 0).
+    - `world_to_camera`: `[4 4]` the rigid extrinsics `[R t; 0 1]`, `x_cam = R @ x_world + t`
+      in OpenCV's camera frame (x right, y down, z forward).
     - `width`, `height`: the image size in pixels (static); `near`, `far` the clip planes.
 
-    Same matrices as `Camera.from_opencv`; the focal length, principal point and pose are
-    array leaves that a fit can free (the pose on SE(3)).
+    `OpenCVCamera.from_K(K, R, t, ...)` builds one from a `[3 3]` intrinsic matrix. Same
+    matrices as `Camera.from_opencv`; the focal length, principal point and pose are array
+    leaves that a fit can free (the pose on SE(3)).
     """
 
     focal: Float[Array, "2"]
@@ -343,21 +338,32 @@ class OpenCVCamera(AbstractCamera):
     width: int = eqx.field(static=True)
     height: int = eqx.field(static=True)
 
-    def __init__(self, K, R, t, *, width: int, height: int, near=0.1, far=100.0):
+    def __init__(self, focal, principal, world_to_camera, *, skew=0.0, width: int,
+                 height: int, near=0.1, far=100.0):
         _check_size(width, height)
         _check_near_far(near, far)
-        K = as_float(K)
         name = type(self).__name__
+        focal = as_float(focal)
+        self.focal = _field(focal, focal.dtype, (2,), name, "focal")
+        self.principal = _field(principal, focal.dtype, (2,), name, "principal")
+        self.skew = _field(skew, focal.dtype, (), name, "skew")
+        self.world_to_camera = _field(world_to_camera, focal.dtype, (4, 4), name,
+                                      "world_to_camera")
+        self.near = _field(near, focal.dtype, (), name, "near")
+        self.far = _field(far, focal.dtype, (), name, "far")
+        self.width, self.height = width, height
+
+    @classmethod
+    def from_K(cls, K, R, t, *, width: int, height: int, near=0.1, far=100.0) -> OpenCVCamera:
+        """From intrinsics `K` `[3 3]` and extrinsics `R` `[3 3]`, `t` `[3]` (OpenCV)."""
+        K = as_float(K)
+        name = cls.__name__
         K = _field(K, K.dtype, (3, 3), name, "K")
         R = _field(R, K.dtype, (3, 3), name, "R")
         t = _field(t, K.dtype, (3,), name, "t")
-        self.focal = jnp.stack([K[0, 0], K[1, 1]])
-        self.principal = jnp.stack([K[0, 2], K[1, 2]])
-        self.skew = K[0, 1]
-        self.world_to_camera = jnp.eye(4, dtype=K.dtype).at[:3, :3].set(R).at[:3, 3].set(t)
-        self.near = _field(near, K.dtype, (), name, "near")
-        self.far = _field(far, K.dtype, (), name, "far")
-        self.width, self.height = width, height
+        pose = jnp.eye(4, dtype=K.dtype).at[:3, :3].set(R).at[:3, 3].set(t)
+        return cls(jnp.stack([K[0, 0], K[1, 1]]), jnp.stack([K[0, 2], K[1, 2]]), pose,
+                   skew=K[0, 1], width=width, height=height, near=near, far=far)
 
     @property
     def K(self) -> Float[Array, "3 3"]:
