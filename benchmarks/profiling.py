@@ -2,8 +2,8 @@
 ops of a `jax.profiler` trace, and the trace/compile count of one jitted fwd+bwd across
 changes of every float setting.
 
-`profile_stages` mirrors the composition in `diffrast.render._render` by hand; if that
-composition changes, update it here.
+`profile_stages` calls the stage functions that `diffrast.render._render` composes, in the
+same order (each jitted on its own); if that composition changes, update the calls here.
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from .scenes import (
     make_settings,
     material_default,
     plan,
-    render_module,
 )
 
 
@@ -101,19 +100,22 @@ def recompile_check(size: int, faces: int, mode: str = "soft") -> dict:
 def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeats: int) -> dict:
     """Time the render stages separately (each jitted on its own, inputs precomputed).
 
-    Mirrors `diffrast.render._render`: setup (transforms, clip, window triangles) + slots
-    (pixel boxes, fragment slots) | surface (world geometry, normals) | visibility (z-buffer
-    or soft candidates, no gradient) | shading + blend. Backward: the differentiable chain
-    (setup + surface + blend, visibility held fixed) under `jax.grad`, and the full fwd+bwd.
+    Calls the stage functions of `diffrast.render._render` in its order: setup
+    (`world_mesh`, `window_triangles`, `radius_px`) + slots (`pixel_bounds`,
+    `expand_fragments`) | surface (`prepare_surface`) | visibility (`zbuffer`, or
+    `soft_coverage` + `soft_candidates`; no gradient) | shading + blend (`hard_blend` or
+    `soft_blend`). Backward: the differentiable chain (setup + surface + blend, visibility held
+    fixed) under `jax.grad`, and the full fwd+bwd.
     """
     import math as _m
 
     from diffrast.blend import hard_blend, soft_blend
+    from diffrast.capacity import radius_px, soft_coverage
     from diffrast.raster import expand_fragments, pixel_bounds
-    from diffrast.surface import fragment_depth, prepare_surface
+    from diffrast.surface import prepare_surface
+    from diffrast.triangles import window_triangles, world_mesh
     from diffrast.visibility import soft_candidates, zbuffer
 
-    rm = render_module()
     params, faces_arr = make_params(faces)
     lr = lights_rest_default()
     eye = f32(EYE)
@@ -123,45 +125,40 @@ def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeat
     capacity = chunk * _m.ceil(cap / chunk)
     W = H = size
 
+    def scene_of(params):
+        return build_scene(params, faces_arr, eye, lr, size)
+
     def setup(params):
-        scene = build_scene(params, faces_arr, eye, lr, size)
-        return rm._triangles(scene, settings), rm._radius_px(settings, W, H)
+        scene = scene_of(params)
+        mesh = world_mesh(scene)
+        tris = window_triangles(scene, settings, mesh)
+        return mesh, tris, radius_px(scene, settings)
 
     def slots_of(tris, radius):
         return expand_fragments(pixel_bounds(tris, W, H, radius), W, H, capacity)
 
-    def surface_of(params):
-        scene = build_scene(params, faces_arr, eye, lr, size)
-        return prepare_surface(scene.mesh, scene.model, scene.camera, scene.material,
-                               scene.lights, "phong", two_sided=False,
-                               tris=rm._triangles(scene, settings), stacked=mode == "soft")
+    def surface_of(params, mesh, tris):
+        scene = scene_of(params)
+        return prepare_surface(mesh, scene.model, scene.camera, scene.material, scene.lights,
+                               settings.shading, two_sided=not settings.cull_backfaces,
+                               tris=tris, stacked=settings.mode == "soft")
 
-    cam = build_scene(params, faces_arr, eye, lr, size).camera
-
-    def lights_of(params):
-        return build_scene(params, faces_arr, eye, lr, size).lights
-
-    def visibility(tris, slots, surface, radius):
-        if mode == "hard":
+    def visibility(params, tris, slots, surface):
+        if settings.mode == "hard":
             return zbuffer(tris, slots, W, H, chunk)
+        return soft_candidates(tris, slots, surface, soft_coverage(scene_of(params), settings),
+                               chunk)
 
-        def depth_of(frags):
-            return (cam.far - fragment_depth(surface, frags)) / (cam.far - cam.near)
-        return soft_candidates(tris, slots, W, H, chunk, radius, depth_of,
-                               settings.background_depth)
-
-    bg = settings.background
-
-    def blend(tris, slots, vis, surface, params, radius):
-        if mode == "hard":
-            return hard_blend(tris, vis, surface, params["material"], lights_of(params), W, H,
-                              bg)[:2]
+    def blend(params, tris, slots, vis, surface):
+        scene = scene_of(params)
+        background = settings.background.astype(tris.area2.dtype)
+        if settings.mode == "hard":
+            return hard_blend(tris, vis, surface, scene.material, scene.lights, W, H,
+                              background)[:2]
         cand, inside, zmax = vis
-        return soft_blend(tris, slots, cand, inside, zmax, surface, params["material"],
-                          lights_of(params), width=W, height=H, chunk=chunk,
-                          sigma=settings.sigma, gamma=settings.gamma, eps=settings.eps,
-                          near=cam.near, far=cam.far, background=bg,
-                          background_depth=settings.background_depth)[:2]
+        return soft_blend(tris, slots, cand, inside, zmax, surface, scene.material,
+                          scene.lights, soft=soft_coverage(scene, settings), chunk=chunk,
+                          background=background)[:2]
 
     def timed(fn, *args):
         compiled, ct = compile_fn(fn, args)
@@ -169,17 +166,18 @@ def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeat
         return {"min_s": tm["min_s"], "median_s": tm["median_s"], "compile_s": ct["compile_s"]}, out
 
     stages = {}
-    stages["setup (transforms, clip, window triangles)"], (tris, radius) = timed(setup, params)
+    stages["setup (transforms, clip, window triangles)"], (mesh, tris, radius) = timed(setup,
+                                                                                    params)
     stages["slots (pixel boxes, fragment slots)"], slots = timed(slots_of, tris, radius)
-    stages["surface (world geometry, normals)"], surface = timed(surface_of, params)
-    stages["visibility (no gradient)"], vis = timed(visibility, tris, slots, surface, radius)
-    stages["shading + blend"], _ = timed(blend, tris, slots, vis, surface, params, radius)
+    stages["surface (world geometry, normals)"], surface = timed(surface_of, params, mesh, tris)
+    stages["visibility (no gradient)"], vis = timed(visibility, params, tris, slots, surface)
+    stages["shading + blend"], _ = timed(blend, params, tris, slots, vis, surface)
     t_rgb = jnp.full((size, size, 3), 0.5, F32)
 
     def chain_loss(params):
-        tris, radius = setup(params)
-        surface = surface_of(params)
-        rgb, alpha = blend(tris, slots, vis, surface, params, radius)
+        mesh, tris, _ = setup(params)
+        surface = surface_of(params, mesh, tris)
+        rgb, alpha = blend(params, tris, slots, vis, surface)
         return jnp.mean((rgb - t_rgb.reshape(-1, 3)) ** 2) + jnp.mean((alpha - 0.5) ** 2)
 
     back = {}
