@@ -53,3 +53,26 @@ def textured_cube(size_px: int = 8, seed: int = 0) -> dr.Mesh:
     texture = np.random.default_rng(seed).uniform(0.2, 0.8, (size_px, size_px, 3))
     return dr.Mesh(cube.vertices, cube.faces, uvs=uvs.astype(np.float32),
                    texture=texture.astype(np.float32))
+
+
+# =============================================================================================
+# Scene-file test helpers (tests/test_scene_file.py, tests/test_scene_file_errors.py)
+# =============================================================================================
+
+import pathlib  # noqa: E402
+import textwrap  # noqa: E402
+
+MINIMAL = '[mesh]\nbuiltin = "cube"\n'
+
+
+def write_scene(folder: pathlib.Path, text: str, name: str = "scene.toml") -> pathlib.Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    path.write_text(textwrap.dedent(text), encoding="utf-8")
+    return path
+
+
+def parse_text(text: str, base_dir=".") -> sf.SceneSpec:
+    import tomllib
+
+    return sf.parse_scene(tomllib.loads(textwrap.dedent(text)), base_dir)
