@@ -161,8 +161,7 @@ def _progress(total: int, desc: str, show: bool | None):
 
 
 def _frame(aux) -> np.ndarray:
-    rgb = np.asarray(jax.device_get(aux.rgb[0]))
-    return (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
+    return dr.to_uint8(jax.device_get(aux.rgb[0]))
 
 
 def run(objective: Objective, solver, y0, *, max_steps: int = 50, patience: int = 10,

@@ -40,13 +40,7 @@ def _vector(x, n: int, name: str, fn: str) -> Array:
 
 def hat(w: Float[ArrayLike, "3"]) -> Float[Array, "3 3"]:
     """The cross-product matrix `[w]×` (`[w]× @ b = w × b`), `[3] -> [3, 3]`."""
-    w = _vector(w, 3, "w", "hat")
-    z = jnp.zeros((), w.dtype)
-    return jnp.stack([
-        jnp.stack([z, -w[2], w[1]]),
-        jnp.stack([w[2], z, -w[0]]),
-        jnp.stack([-w[1], w[0], z]),
-    ])
+    return tf.cross_matrix(_vector(w, 3, "w", "hat"))
 
 
 def _series_or(theta2: Array, coefficients: tuple[float, ...], closed_form) -> Array:

@@ -38,7 +38,6 @@ import numpy as np
 
 import diffrast as dr
 from diffrast import scene_file as sf
-from diffrast.io import _atomic_write
 import fitting as ft
 from fitting import FitResult
 
@@ -80,7 +79,9 @@ def parameter_table(result: FitResult) -> "OrderedDict[str, dict]":
 
 def write_json(path: Path, data) -> None:
     """Write JSON atomically (strict: no NaN/inf)."""
-    _atomic_write(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    with dr.atomic_path(path) as tmp:
+        tmp.write_bytes(text.encode("utf-8"))
 
 
 _STAGING = ".partial-"
