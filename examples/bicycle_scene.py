@@ -1,4 +1,4 @@
-"""The scene-graph bicycle (`diffrast.bicycle`): print every node's world matrix, then render the bike.
+"""The scene-graph bicycle (`diffrast.bicycle`): print every world matrix, then render it.
 
 The root "bike" node is translated by Td (the frame position); "wheel1" and "wheel2" turn by
 the wheel angle about their own hubs, Td·T(+c)·R·T(−c); the "frame" rides with Td alone.
