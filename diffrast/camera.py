@@ -217,6 +217,21 @@ def _field(x, dtype, shape, cls: str, name: str) -> Array:
     return x
 
 
+def _look_at_fields(camera, eye, target, up, lens_name: str, lens, near, far, width, height):
+    """Validate and set the fields shared by the look-at cameras (in `eye`'s float dtype)."""
+    _check_size(width, height)
+    _check_near_far(near, far)
+    eye = as_float(eye)
+    name = type(camera).__name__
+    values = {"eye": (eye, (3,)), "target": (target, (3,)), "up": (up, (3,)),
+              lens_name: (lens, ()), "near": (near, ()), "far": (far, ())}
+    for field, (value, shape) in values.items():
+        object.__setattr__(camera, field, _field(value, eye.dtype, shape, name, field))
+    object.__setattr__(camera, "width", width)
+    object.__setattr__(camera, "height", height)
+    tf.look_at(camera.eye, camera.target, camera.up)  # validates eye != target, up ∦ view
+
+
 class PerspectiveCamera(AbstractCamera):
     """A look-at perspective camera (gluLookAt + gluPerspective) kept as its parameters.
 
@@ -242,19 +257,8 @@ class PerspectiveCamera(AbstractCamera):
 
     def __init__(self, eye, target, up=(0.0, 1.0, 0.0), *, fov_y=45.0, near=0.1, far=100.0,
                  width: int = 256, height: int = 256):
-        _check_size(width, height)
-        _check_near_far(near, far)
         _check_fov(fov_y)
-        eye = as_float(eye)
-        name = type(self).__name__
-        self.eye = _field(eye, eye.dtype, (3,), name, "eye")
-        self.target = _field(target, eye.dtype, (3,), name, "target")
-        self.up = _field(up, eye.dtype, (3,), name, "up")
-        self.fov_y = _field(fov_y, eye.dtype, (), name, "fov_y")
-        self.near = _field(near, eye.dtype, (), name, "near")
-        self.far = _field(far, eye.dtype, (), name, "far")
-        self.width, self.height = width, height
-        tf.look_at(self.eye, self.target, self.up)  # validates eye != target, up ∦ view
+        _look_at_fields(self, eye, target, up, "fov_y", fov_y, near, far, width, height)
 
     @property
     def view(self) -> Float[Array, "4 4"]:
@@ -289,18 +293,8 @@ class OrthographicCamera(AbstractCamera):
 
     def __init__(self, eye, target, up=(0.0, 1.0, 0.0), *, height_world=2.0, near=0.1,
                  far=100.0, width: int = 256, height: int = 256):
-        _check_size(width, height)
-        _check_near_far(near, far)
-        eye = as_float(eye)
-        name = type(self).__name__
-        self.eye = _field(eye, eye.dtype, (3,), name, "eye")
-        self.target = _field(target, eye.dtype, (3,), name, "target")
-        self.up = _field(up, eye.dtype, (3,), name, "up")
-        self.height_world = _field(height_world, eye.dtype, (), name, "height_world")
-        self.near = _field(near, eye.dtype, (), name, "near")
-        self.far = _field(far, eye.dtype, (), name, "far")
-        self.width, self.height = width, height
-        tf.look_at(self.eye, self.target, self.up)
+        _look_at_fields(self, eye, target, up, "height_world", height_world, near, far, width,
+                        height)
 
     @property
     def view(self) -> Float[Array, "4 4"]:

@@ -17,11 +17,10 @@ import functools
 import time
 
 import jax.numpy as jnp
-import numpy as np
 
 import diffrast as dr
 import fitting as ft
-from common import parse_args
+from common import parse_args, report
 from fitting.app.outputs import write_outputs
 
 ANGLE_TRUE, POSITION_TRUE = 0.5, (0.05, 0.0, -0.1)
@@ -82,11 +81,7 @@ def main(argv=None) -> int:
                     settings=settings, loss=loss, build=bike_scene, steps=steps, patience=4,
                     uncertainty=not args.quick)
 
-    truth, err = result.params.read(true), 0.0
-    for name, est in result.estimates.items():
-        err = max(err, float(np.max(np.abs(est.value - np.asarray(truth[name])))))
-        print(f"{name:<16} true {np.asarray(truth[name])}  fitted {est.value}")
-    print(f"{result.steps} steps ({result.stopped}); max error {err:.2e}")
+    err = report(result, true)
     write_outputs(args.output, result, [target])
     print(f"wrote {args.output}/ in {time.perf_counter() - start:.1f} s")
     return 0 if err < 1e-2 else 1

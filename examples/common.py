@@ -1,7 +1,9 @@
-"""What every example shares: its command line and the built-in scene (no fitting here).
+"""What every example shares: its command line, the built-in scene, targets and a report.
 
     args = parse_args(__doc__, "examples-out/fit_pose")       # --quick, -o OUTDIR
     scene = built_in_scene(64)                               # diffrast.Scene
+    target = render_target(scene, settings)                  # fitting.Target (mask = alpha)
+    error = report(result, scene)                            # prints the fitted leaves
 """
 
 from __future__ import annotations
@@ -40,3 +42,20 @@ def render_target(scene: dr.Scene, settings: dr.RenderSettings, camera=None):
         scene = dataclasses.replace(scene, camera=camera)
     out = dr.render(scene, settings)
     return ft.Target(out.rgb, mask=out.alpha, camera=camera)
+
+
+def report(result, true) -> float:
+    """Print every free leaf's true and fitted value with its standard error, and the steps;
+    returns the largest absolute error (`true`: the scene the target was rendered from)."""
+    import numpy as np
+
+    truth, err = result.params.read(true), 0.0
+    print(f"{'parameter':<22}{'true':>24}{'fitted':>26}{'std err':>24}")
+    for name, est in result.estimates.items():
+        t = np.asarray(truth[name])
+        err = max(err, float(np.max(np.abs(est.value - t))))
+        print(f"{name:<22}{np.array2string(t, precision=4):>24}"
+              f"{np.array2string(est.value, precision=6):>26}"
+              f"{np.array2string(est.stderr, precision=1):>24}")
+    print(f"{result.steps} steps ({result.stopped}); max error {err:.2e}")
+    return err

@@ -16,7 +16,7 @@ import numpy as np
 
 import diffrast as dr
 import fitting as ft
-from common import built_in_scene, parse_args, render_target
+from common import built_in_scene, parse_args, render_target, report
 from fitting.app.outputs import write_outputs
 
 
@@ -41,15 +41,7 @@ def main(argv=None) -> int:
     result = ft.fit(initial, [target], free, ft.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8),
                     settings=settings, steps=steps, patience=4)
 
-    truth = result.params.read(true)
-    print(f"{'parameter':<22}{'true':>24}{'fitted':>26}{'std err':>24}")
-    err = 0.0
-    for name, est in result.estimates.items():
-        err = max(err, float(np.max(np.abs(est.value - np.asarray(truth[name])))))
-        print(f"{name:<22}{np.array2string(np.asarray(truth[name]), precision=4):>24}"
-              f"{np.array2string(est.value, precision=6):>26}"
-              f"{np.array2string(est.stderr, precision=1):>24}")
-    print(f"{result.steps} steps ({result.stopped}); max error {err:.2e}")
+    err = report(result, true)
     write_outputs(args.output, result, [target])
     print(f"wrote {args.output}/ in {time.perf_counter() - start:.1f} s")
     return 0 if err < 1e-2 else 1

@@ -46,42 +46,40 @@ def _trust_region() -> optx.ClassicalTrustRegion:
                                      low_constant=0.25)
 
 
-class LevenbergMarquardt(optx.AbstractGaussNewton):
+class _TrustRegionGaussNewton(optx.AbstractGaussNewton):
+    """A Gauss–Newton-family solver with `descent` and the trust region of the module
+    docstring (`_trust_region`); subclasses choose the descent."""
+
+    rtol: float
+    atol: float
+    norm: Callable[[PyTree], Array]
+    descent: optx.AbstractDescent
+    search: optx.ClassicalTrustRegion
+    verbose: Callable[..., None]
+
+    def __init__(self, rtol: float, atol: float, norm, descent: optx.AbstractDescent):
+        self.rtol, self.atol, self.norm = rtol, atol, norm
+        self.descent = descent
+        self.search = _trust_region()
+        self.verbose = _quiet
+
+
+class LevenbergMarquardt(_TrustRegionGaussNewton):
     """Levenberg–Marquardt: optimistix's damped Newton descent (λ = 1/step size) with the
     trust-region constants of the module docstring."""
 
-    rtol: float
-    atol: float
-    norm: Callable[[PyTree], Array]
-    descent: optx.DampedNewtonDescent
-    search: optx.ClassicalTrustRegion
-    verbose: Callable[..., None]
-
     def __init__(self, rtol: float, atol: float, norm=optx.max_norm,
                  linear_solver: lx.AbstractLinearSolver = lx.QR()):
-        self.rtol, self.atol, self.norm = rtol, atol, norm
-        self.descent = optx.DampedNewtonDescent(linear_solver=linear_solver)
-        self.search = _trust_region()
-        self.verbose = _quiet
+        super().__init__(rtol, atol, norm, optx.DampedNewtonDescent(linear_solver=linear_solver))
 
 
-class Dogleg(optx.AbstractGaussNewton):
+class Dogleg(_TrustRegionGaussNewton):
     """Powell's dogleg: optimistix's dogleg descent with the trust-region constants of the
     module docstring (the region is a radius in `y`, starting at 1)."""
 
-    rtol: float
-    atol: float
-    norm: Callable[[PyTree], Array]
-    descent: optx.DoglegDescent
-    search: optx.ClassicalTrustRegion
-    verbose: Callable[..., None]
-
     def __init__(self, rtol: float, atol: float, norm=optx.max_norm,
                  linear_solver: lx.AbstractLinearSolver = lx.AutoLinearSolver(well_posed=None)):
-        self.rtol, self.atol, self.norm = rtol, atol, norm
-        self.descent = optx.DoglegDescent(linear_solver=linear_solver)
-        self.search = _trust_region()
-        self.verbose = _quiet
+        super().__init__(rtol, atol, norm, optx.DoglegDescent(linear_solver=linear_solver))
 
 
 def make_solver(name: str, *, rtol: float = 1e-6, atol: float = 1e-8,
