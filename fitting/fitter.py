@@ -68,11 +68,11 @@ def render_views(objective: Objective, y) -> list[np.ndarray]:
 
 def synthesize(objective: Objective, solver, y) -> list[np.ndarray]:
     """Exact synthetic targets at `y`: the renders (RGBA `[H W 4]`, one per view) with the
-    objective's own settings, taken from one throwaway step of `solver` (a name or an
-    optimistix solver). Same images as `render_views`, but without compiling a separate
+    objective's own settings, taken from one throwaway step of `solver` (a solver object,
+    see `as_solver`). Same images as `render_views`, but without compiling a separate
     render: the step a fit needs anyway is compiled here and reused by `fit` (the targets'
     values do not change the compiled code)."""
-    _, solver_obj = _solver(solver, 1e-6, 1e-8, 0.02)
+    _, solver_obj = _solver(solver)
     aux = driver.compile_step(objective, solver_obj, y)
     return [np.concatenate([np.asarray(rgb), np.asarray(a)[..., None]], axis=-1)
             for rgb, a in zip(aux.rgb, aux.alpha)]
@@ -175,10 +175,14 @@ def as_solver(solver, *, rtol: float = 1e-6, atol: float = 1e-8):
     return solver
 
 
-def _solver(solver, rtol, atol, learning_rate):
+def _solver(solver):
+    """`(name, optimistix solver)` for a solver object (see `as_solver`)."""
     if isinstance(solver, str):
-        return solver, make_solver(solver, rtol=rtol, atol=atol, learning_rate=learning_rate)
-    solver = as_solver(solver, rtol=rtol, atol=atol)
+        raise TypeError(f"solver={solver!r}: fits take a solver object (e.g. "
+                        f"fitting.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8), "
+                        f"optx.BFGS(rtol=1e-6, atol=1e-8) or optax.adam(0.02)); names are for "
+                        f"the command line (fitting.make_solver({solver!r}))")
+    solver = as_solver(solver)
     return type(solver).__name__, solver
 
 
@@ -220,23 +224,22 @@ def _schedule(schedule, objective: Objective, steps: int) -> list[tuple[float, f
 
 
 @driver.interruptible()  # Ctrl-C stops between steps (a context manager used as decorator)
-def fit_objective(objective: Objective, *, solver="lm", steps: int = 50,
+def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                   schedule: Sequence | None = None, y0=None, starts=None,
                   start_steps: int = 10, spread=0.1, seed: int = 0, patience: int = 10,
                   min_improvement: float = 1e-5, loss_rtol: float = 0.0,
                   frame_every: int = 1, progress: bool | None = None,
-                  uncertainty: bool = True, rtol: float = 1e-6, atol: float = 1e-8,
-                  learning_rate: float = 0.02, margin: float = 1.25,
+                  uncertainty: bool = True, margin: float = 1.25,
                   callback=None) -> FitResult:
     """Fit an `Objective`'s free parameters (`fit` builds the objective and calls this).
 
-    `solver` is a name (`lm`, `gn`, `dogleg`, `bfgs`, `adam`; `rtol`, `atol`,
-    `learning_rate` configure it) or an optimistix solver. `patience`/`min_improvement`
+    `solver` is a solver object (see `as_solver`; default Levenberg–Marquardt).
+    `patience`/`min_improvement`
     stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
     the stage's first loss. `callback(step, y, loss, aux)` runs after every step.
     """
     start = time.perf_counter()
-    name, solver_obj = _solver(solver, rtol, atol, learning_rate)
+    name, solver_obj = _solver(solver)
     params = objective.params
     y_init = np.asarray(params.y0() if y0 is None else y0, np.float64)
     if y_init.shape != (params.size,):
@@ -376,8 +379,4 @@ def fit(scene, targets, free, solver=None, *, settings: dr.RenderSettings | None
         raise TypeError(f"fit(settings=...) must be a diffrast.RenderSettings; got "
                         f"{type(settings).__name__}")
     objective = Objective.create(params, targets, settings, **_loss_options(loss))
-    if isinstance(solver, str):
-        raise TypeError("fit(solver=...) takes a solver object (e.g. "
-                        "optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8) or optax.adam(0.02)); "
-                        "solver names are for the command line (fitting.solvers.make_solver)")
-    return fit_objective(objective, solver=as_solver(solver), steps=steps, **options)
+    return fit_objective(objective, solver=solver, steps=steps, **options)

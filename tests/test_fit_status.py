@@ -30,8 +30,9 @@ def problem():
 
 
 def _fit(objective, params, **kw):
-    options = dict(solver="lm", steps=30, y0=np.zeros(params.size), patience=30,
-                   frame_every=0, progress=False, uncertainty=False, rtol=1e-10, atol=1e-12)
+    options = dict(solver=ft.make_solver("lm", rtol=1e-10, atol=1e-12), steps=30,
+                   y0=np.zeros(params.size), patience=30,
+                   frame_every=0, progress=False, uncertainty=False)
     options.update(kw)
     return ft.fit_objective(objective, **options)
 

@@ -37,7 +37,7 @@ def problem():
     settings = dr.RenderSettings(mode="soft", shading="phong", sigma=1e-4, gamma=1e-3)
     objective = ft.Objective.create(params, [np.zeros((SIZE, SIZE, 3))], settings,
                                     y=np.stack([params.y0(), y_init]))
-    target = ft.synthesize(objective, "lm", params.y0())[0][..., :3]  # truth: y = 0
+    target = ft.synthesize(objective, None, params.y0())[0][..., :3]  # truth: y = 0
     return params, objective.with_targets([target]), y_init, target
 
 
@@ -54,7 +54,7 @@ def test_noise_free_recovery_of_pose_light_and_material(problem):
     params, objective, y_init, _ = problem
     deg0, dist0, light0, _ = _errors(params, y_init, params.y0())
     assert deg0 == pytest.approx(20.0) and dist0 == pytest.approx(0.19, rel=1e-6)
-    result = ft.fit_objective(objective, solver="lm", steps=40, y0=y_init, patience=6,
+    result = ft.fit_objective(objective, steps=40, y0=y_init, patience=6,
                               loss_rtol=1e-14,
                     uncertainty=False, progress=False)
     deg, dist, light, material = _errors(params, result.y, params.y0())
@@ -70,7 +70,7 @@ def test_noise_free_recovery_of_pose_light_and_material(problem):
 def test_errors_with_pixel_noise_are_within_three_standard_errors(problem):
     params, objective, _, target = problem
     noisy = ft.synthetic.add_noise(target, 0.01, seed=3)
-    result = ft.fit_objective(objective.with_targets([noisy]), solver="lm", steps=12, patience=3,
+    result = ft.fit_objective(objective.with_targets([noisy]), steps=12, patience=3,
                     progress=False)  # start at the truth: the noisy optimum is close to it
     unc = result.uncertainty
     assert unc.rank == params.size

@@ -25,13 +25,13 @@ def problem():
     settings = dr.RenderSettings(mode="hard", shading="phong")
     objective = ft.Objective.create(params, [np.zeros((SIZE, SIZE, 3))], settings,
                                     y=np.stack([params.y0(), y_init]))
-    target = ft.synthesize(objective, "lm", params.y0())[0][..., :3]
+    target = ft.synthesize(objective, None, params.y0())[0][..., :3]
     return params, objective.with_targets([target]), y_init, target
 
 
 def test_lm_recovers_light_position_and_material_in_hard_mode(problem):
     params, objective, y_init, _ = problem
-    result = ft.fit_objective(objective, solver="lm", steps=30, y0=y_init, patience=6,
+    result = ft.fit_objective(objective, steps=30, y0=y_init, patience=6,
                               loss_rtol=1e-16,
                     uncertainty=False, progress=False)
     got, true = result.values(), result.values(np.zeros(params.size))
@@ -46,9 +46,10 @@ def test_lm_recovers_light_position_and_material_in_hard_mode(problem):
     ("gn", 8, 1e-4), ("dogleg", 10, 1e-4), ("bfgs", 25, 0.2), ("adam", 30, 0.5)])
 def test_every_solver_reduces_the_loss(problem, solver, steps, factor):
     _, objective, y_init, _ = problem
-    result = ft.fit_objective(objective, solver=solver, steps=steps, y0=y_init, patience=steps,
-                    learning_rate=0.05, uncertainty=False, progress=False)
-    assert result.solver == solver
+    result = ft.fit_objective(objective, solver=ft.make_solver(solver, learning_rate=0.05),
+                              steps=steps, y0=y_init, patience=steps,
+                    uncertainty=False, progress=False)
+    assert result.solver == type(ft.make_solver(solver)).__name__
     assert np.isfinite(result.loss)
     assert result.loss < factor * result.initial_loss, result.losses
 
@@ -62,7 +63,7 @@ def test_huber_resists_outliers(problem):
     y0 = np.zeros(params.size)
 
     def error(obj):
-        r = ft.fit_objective(obj, solver="lm", steps=12, patience=4, uncertainty=False,
+        r = ft.fit_objective(obj, steps=12, patience=4, uncertainty=False,
                              progress=False)
         return max(abs(a - b) for a, b in zip(r.values().values(), r.values(y0).values()))
 
@@ -112,9 +113,10 @@ def test_per_vertex_colours_with_adam(tmp_path):
     y_true = rng.standard_normal(params.size)
     objective = ft.Objective.create(params, [np.zeros((20, 20, 3))],
                                     scene_from_spec(spec, dtype=jnp.float64)[1])
-    target = ft.synthesize(objective, "adam", y_true)[0][..., :3]
+    target = ft.synthesize(objective, ft.make_solver("adam", learning_rate=0.1), y_true)[0][..., :3]
     objective = objective.with_targets([target])
-    result = ft.fit_objective(objective, solver="adam", steps=60, learning_rate=0.1, patience=60,
+    result = ft.fit_objective(objective, solver=ft.make_solver("adam", learning_rate=0.1),
+                              steps=60, patience=60,
                     uncertainty=False, progress=False)
     assert result.loss < 0.1 * result.initial_loss
     paths = write_outputs(tmp_path, result, [target], spec=spec)

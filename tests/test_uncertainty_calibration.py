@@ -43,9 +43,11 @@ def test_standard_errors_are_calibrated_for_quantised_and_noisy_targets():
         for kind in ratios:
             target = _target(image, kind, rng)
             assert round(1 / float(target.step)) == (65535 if kind == "16-bit" else 255)
-            result = ft.fit_objective(objective.with_targets([target]), solver="lm", steps=30,
-                            y0=y_true + rng.normal(0, 0.05, params.size), rtol=1e-10,
-                            atol=1e-12, patience=30, frame_every=0, progress=False)
+            result = ft.fit_objective(
+                objective.with_targets([target]), steps=30,
+                y0=y_true + rng.normal(0, 0.05, params.size),
+                solver=ft.make_solver("lm", rtol=1e-10, atol=1e-12), patience=30,
+                frame_every=0, progress=False)
             truth = result.values(y_true)
             err = np.array([result.values()[k] - truth[k] for k in truth])
             se = np.array([result.stderr()[k] for k in truth])

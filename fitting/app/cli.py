@@ -16,9 +16,10 @@ camera can be free). `--free` names (see `fitting.app.free`) become `fitting.Fre
 selections once; the fit is `fitting.fit`. `--mode auto` fits in soft mode when the pose or
 the camera is free (silhouettes need it), in the scene's own mode otherwise. `--starts K`
 runs K starts (the initial guess and K−1 random perturbations from `--seed`) together
-(`jax.lax.map`) and keeps the best. Outputs: see `fitting.app.outputs`. Return codes: 0 success, 1 an output could not be written, 2 a usage error
-(invalid scene or camera file, unreadable target, a target whose size differs from its
-camera, an unknown free parameter).
+(`jax.lax.map`) and keeps the best. Outputs: see `fitting.app.outputs`. Return codes: 0 a
+converged fit, 3 a fit that did not converge, 130 interrupted, 1 an output could not be
+written, 2 a usage error (invalid scene or camera file, unreadable target, a target whose size
+differs from its camera, an unknown free parameter).
 """
 
 from __future__ import annotations
@@ -194,7 +195,7 @@ def run_fit(args: argparse.Namespace) -> int:
             write_outputs(out, result, floats, spec=spec,
                           cameras=cameras if args.camera else None,
                           target_files=args.target,
-                          extra={"seed": args.seed, "mode": mode,
+                          extra={"solver": args.solver, "seed": args.seed, "mode": mode,
                                  "converged": result.converged,
                                  "command_line": [PROG, *getattr(args, "argv", sys.argv[1:])],
                                  "versions": _versions(),
