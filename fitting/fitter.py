@@ -367,6 +367,7 @@ def fit(scene, targets, free, solver=None, *, settings: dr.RenderSettings | None
     **Returns:** an immutable `FitResult`: `.scene`, `.estimates` (value and standard errors
     per free leaf), `.losses`, `.stopped`, `.converged`.
     """
+    _solver(solver)  # a name or a wrong type is refused before anything compiles
     if isinstance(targets, (Target, np.ndarray)) or hasattr(targets, "shape"):
         targets = [targets]
     targets = [t if isinstance(t, Target) else Target(t) for t in targets]

@@ -271,3 +271,10 @@ def test_a_custom_tree_with_build():
 def _lifted(tree):
     return dataclasses.replace(tree["scene"], model=tree["scene"].model.at[1, 3].add(
         tree["lift"]))
+
+
+def test_a_solver_name_is_refused(scene):
+    with pytest.raises(TypeError, match="names are for the command line"):
+        ft.fit(scene, [np.zeros((20, 24, 3))], ft.Free(lambda s: s.model, ft.Rigid), "lm")
+    with pytest.raises(TypeError, match="solver must be an optimistix"):
+        ft.fit(scene, [np.zeros((20, 24, 3))], ft.Free(lambda s: s.model, ft.Rigid), 3.0)
