@@ -72,7 +72,8 @@ def main(argv=None) -> int:
     # background (see fitting.LossConfig); the target is formed the same way.
     loss = ft.LossConfig(pyramid_levels=3, fade=True)
     out = dr.render(bike_scene(true), settings)
-    target = ft.Target(ft.losses.fade_to_background(out.rgb, out.alpha, settings.background))
+    target = ft.Target(ft.losses.fade_to_background(out.rgb, out.alpha, settings.background),
+                       mask=out.alpha)
 
     initial = dict(true, wheel_angle=jnp.asarray(ANGLE_INIT),
                    frame_position=jnp.asarray(POSITION_INIT))

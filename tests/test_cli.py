@@ -154,7 +154,7 @@ def test_demo(tmp_path, capsys):
                  "target.png", "initial.toml"]:
         assert name in names
     assert str(folder) in out
-    assert "recovered" in out and "transform.rotation_vector_deg[0]" in out
+    assert "recovered" in out and "model.rotation_vector_deg[0]" in out
     result = json.loads((folder / "result.json").read_text())
     assert set(result["demo"]["errors"]) == {
         "rotation_error_deg", "translation_error_percent_of_size", "light_position_error",

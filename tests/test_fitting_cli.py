@@ -72,7 +72,7 @@ def test_fit_writes_the_pose_back_into_transform(files, tmp_path):
     result = json.loads((out / "result.json").read_text())
     assert code == 3 and result["stopped"] == "max_steps"  # one step: written, not converged
     assert list(fitted.transform.translation) == pytest.approx(
-        result["parameters"]["transform.translation"]["value"], abs=1e-6)
+        result["parameters"]["model.translation"]["value"], abs=1e-6)
     assert fitted.transform.scale == pytest.approx((1.0, 1.0, 1.0))
 
 
