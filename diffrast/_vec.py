@@ -9,9 +9,12 @@ Every helper is NaN-safe in value and gradient, like `diffrast._numerics`.
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jaxtyping import Array
+from jaxtyping import Array, Float
 
-Vec3 = tuple  # (Array, Array, Array), each of the same shape
+# (x, y, z): arrays of one shape, or scalars (0-d arrays, Python floats) that broadcast
+# against it (see `const`).
+_Component = Float[Array, "..."] | float
+Vec3 = tuple[_Component, _Component, _Component]
 
 
 def unstack(v: Array) -> Vec3:

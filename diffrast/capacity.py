@@ -51,7 +51,7 @@ def _fragments_needed(scene: Scene, settings: RenderSettings) -> Float[Array, ""
     return jnp.sum(bounds.count.astype(jnp.float32))
 
 
-def _round_capacity(n: float) -> int:
+def _round_capacity(n: float | int) -> int:
     """Round up to `2^k · (1 + j/8)` (at least 1024): at most 12.5 % waste, few distinct sizes."""
     n = max(float(n), 1024.0)
     k = math.floor(math.log2(n)) - 3
@@ -69,7 +69,7 @@ def _size_text(scene: Scene, settings: RenderSettings) -> str:
     return f"{scene.mesh.num_faces} faces, {settings.mode} mode{extra}"
 
 
-def _check_slots(scene: Scene, settings: RenderSettings, slots: float) -> None:
+def _check_slots(scene: Scene, settings: RenderSettings, slots: float | int) -> None:
     """Slot indices are int32: more than 2^31 − 1 slots cannot be laid out (it used to end in
     an OverflowError deep inside the rasterizer)."""
     if slots > _INT32_MAX:
@@ -103,7 +103,7 @@ def _check_memory(scene: Scene, settings: RenderSettings, capacity: int, limit: 
             f"image")
 
 
-def plan_capacity(scene: Scene, settings: RenderSettings, margin: float = 1.25) -> int:
+def plan_capacity(scene: Scene, settings: RenderSettings, margin: float | int = 1.25) -> int:
     """Fragment slots for this scene: `needed · margin`, rounded up to `2^k · (1 + j/8)`.
 
     Needs concrete (untraced) inputs; call it outside `jit`/`vmap`/`grad` and pass the result

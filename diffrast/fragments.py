@@ -19,7 +19,12 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._numerics import clamp, ramp, safe_divide
-from .raster import Triangles, both_slots, edge_functions, gather_corners
+from .raster import TriRow, TriRows3, Triangles, both_slots, edge_functions, gather_corners
+
+# `corners[c][k]`: channel `c` at sub-triangle corner `k`, a `[T]` row (`corner_values`).
+Corners = tuple[TriRows3, ...]
+# `rows[c]`: channel `c` per sub-triangle, a `[T]` row (`per_triangle`).
+PerTriangle = tuple[TriRow, ...]
 
 
 class Fragments(eqx.Module):
@@ -35,7 +40,7 @@ class Fragments(eqx.Module):
 
     tri: Int[Array, " N"]
     face: Int[Array, " N"]
-    bary: tuple
+    bary: tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]]
     z_ndc: Float[Array, " N"] | None
     inside: Bool[Array, " N"]
     signed_dist2: Float[Array, " N"] | None
@@ -105,7 +110,7 @@ def make_fragments(
 
 
 def corner_values(tris: Triangles, faces: Int[Array, "F 3"], values: Float[Array, "V C"]
-                  ) -> tuple:
+                  ) -> Corners:
     """Per-vertex `values` at each sub-triangle's corners (differentiable).
 
     Returns `corners[c][k]`: channel `c` at corner `k`, a Float[T] row (nested tuples, so that
@@ -114,7 +119,7 @@ def corner_values(tris: Triangles, faces: Int[Array, "F 3"], values: Float[Array
     return face_corner_values(tris, values[faces])
 
 
-def face_corner_values(tris: Triangles, corners: Float[Array, "F 3 C"]) -> tuple:
+def face_corner_values(tris: Triangles, corners: Float[Array, "F 3 C"]) -> Corners:
     """Per-face-corner values (`[F, 3, C]`) mapped to the sub-triangles' corners."""
     wts = tris.weights  # [k][i]
     out = []
@@ -125,7 +130,7 @@ def face_corner_values(tris: Triangles, corners: Float[Array, "F 3 C"]) -> tuple
     return tuple(out)
 
 
-def per_triangle(values: Float[Array, "F C"]) -> tuple:
+def per_triangle(values: Float[Array, "F C"]) -> PerTriangle:
     """Per-face values copied to both sub-triangles of each face: a tuple of `C` Float[T]."""
     return tuple(both_slots(values[:, c]) for c in range(values.shape[-1]))
 

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, Float
 
 from . import transforms
 from ._args import _float_dtype
+from ._typing import ArrayOrSequence, Mat4Like, Scalar, Vec3Like
 
 __all__ = ["MatrixStack"]
 
@@ -68,17 +69,17 @@ class MatrixStack(eqx.Module):
             )
         return MatrixStack(self.matrices[:-1])
 
-    def _cast(self, x: ArrayLike) -> Array:
+    def _cast(self, x: ArrayOrSequence) -> Array:
         """`x` in the stack's dtype, promoted only by a wider floating array input."""
         return jnp.asarray(x, dtype=_float_dtype(self.top, x))
 
-    def _matrix(self, M: ArrayLike, method: str) -> Array:
+    def _matrix(self, M: ArrayOrSequence, method: str) -> Array:
         M = self._cast(M)
         if M.shape != (4, 4):
             raise ValueError(f"MatrixStack.{method}: `M` must have shape (4, 4), got {M.shape}")
         return M
 
-    def load(self, M: Float[ArrayLike, "4 4"]) -> MatrixStack:
+    def load(self, M: Mat4Like) -> MatrixStack:
         """glLoadMatrix: replace the top matrix by `M`."""
         return MatrixStack(self.matrices[:-1] + (self._matrix(M, "load"),))
 
@@ -86,18 +87,18 @@ class MatrixStack(eqx.Module):
         """glLoadIdentity: replace the top matrix by the identity."""
         return self.load(transforms.identity(self.top.dtype))
 
-    def mult(self, M: Float[ArrayLike, "4 4"]) -> MatrixStack:
+    def mult(self, M: Mat4Like) -> MatrixStack:
         """glMultMatrix: `top ← top @ M` (M acts on vertices before the current top)."""
         return self.load(self.top @ self._matrix(M, "mult"))
 
-    def translate(self, t: Float[ArrayLike, "3"]) -> MatrixStack:
+    def translate(self, t: Vec3Like) -> MatrixStack:
         """glTranslate: `top ← top @ T(t)`."""
         return self.mult(transforms.translate(self._cast(t)))
 
-    def rotate(self, axis: Float[ArrayLike, "3"], theta: Float[ArrayLike, ""]) -> MatrixStack:
+    def rotate(self, axis: Vec3Like, theta: Scalar) -> MatrixStack:
         """glRotate with `theta` in radians: `top ← top @ R(axis, θ)`."""
         return self.mult(transforms.rotate(self._cast(axis), self._cast(theta)))
 
-    def scale(self, s: Float[ArrayLike, "3"] | float) -> MatrixStack:
+    def scale(self, s: Vec3Like | Scalar) -> MatrixStack:
         """glScale: `top ← top @ S(s)` (a scalar scales uniformly)."""
         return self.mult(transforms.scale(self._cast(s)))

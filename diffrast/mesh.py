@@ -17,10 +17,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float, Int
+from jaxtyping import Array, Float, Int
 
 from ._args import is_traced
 from ._numerics import safe_norm
+from ._typing import Mat4Like, Vec3Like
 
 __all__ = [
     "Mesh",
@@ -301,7 +302,7 @@ def _concat_optional(arrays: list, fill_rows=None):
 
 
 def merge_meshes(
-    meshes: Sequence[Mesh], *, fill_color: ArrayLike | None = None
+    meshes: Sequence[Mesh], *, fill_color: Vec3Like | None = None
 ) -> Mesh:
     """Concatenate meshes into one: vertices stacked, faces offset by the preceding vertex counts.
 
@@ -347,7 +348,7 @@ def merge_meshes(
 
 
 @jax.jit
-def transform_mesh(mesh: Mesh, matrix: Float[ArrayLike, "4 4"]) -> Mesh:
+def transform_mesh(mesh: Mesh, matrix: Mat4Like) -> Mesh:
     """Apply an affine 4x4 matrix ``M`` (column vectors, ``p' = M @ p``) to a mesh.
 
     Vertices: ``p' = A p + t`` with ``A = M[:3, :3]``, ``t = M[:3, 3]`` (the bottom row is

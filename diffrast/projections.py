@@ -14,9 +14,10 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, Float
 
 from ._args import _as, _float_dtype, _rows, _validate, is_positive_int
+from ._typing import Scalar
 
 __all__ = ["perspective", "frustum", "ortho", "lecture_perspective", "viewport",
            "lecture_window"]
@@ -60,10 +61,10 @@ def _perspective(fov_y, aspect, near, far) -> Float[Array, "4 4"]:
 
 
 def perspective(
-    fov_y: Float[ArrayLike, ""],
-    aspect: Float[ArrayLike, ""],
-    near: Float[ArrayLike, ""],
-    far: Float[ArrayLike, ""],
+    fov_y: Scalar,
+    aspect: Scalar,
+    near: Scalar,
+    far: Scalar,
 ) -> Float[Array, "4 4"]:
     """gluPerspective with `fov_y` in **radians**: with `f = 1/tan(fov_y/2)`,
     `[[f/aspect,0,0,0],[0,f,0,0],[0,0,(far+near)/(near−far),2·far·near/(near−far)],[0,0,−1,0]]`.
@@ -95,12 +96,12 @@ def _frustum(l, r, b, t, n, f) -> Float[Array, "4 4"]:  # noqa: E741
 
 
 def frustum(
-    left: Float[ArrayLike, ""],
-    right: Float[ArrayLike, ""],
-    bottom: Float[ArrayLike, ""],
-    top: Float[ArrayLike, ""],
-    near: Float[ArrayLike, ""],
-    far: Float[ArrayLike, ""],
+    left: Scalar,
+    right: Scalar,
+    bottom: Scalar,
+    top: Scalar,
+    near: Scalar,
+    far: Scalar,
 ) -> Float[Array, "4 4"]:
     """glFrustum: the perspective volume with near-plane window `[left, right] × [bottom, top]`.
 
@@ -132,12 +133,12 @@ def _ortho(l, r, b, t, n, f) -> Float[Array, "4 4"]:  # noqa: E741
 
 
 def ortho(
-    left: Float[ArrayLike, ""],
-    right: Float[ArrayLike, ""],
-    bottom: Float[ArrayLike, ""],
-    top: Float[ArrayLike, ""],
-    near: Float[ArrayLike, ""],
-    far: Float[ArrayLike, ""],
+    left: Scalar,
+    right: Scalar,
+    bottom: Scalar,
+    top: Scalar,
+    near: Scalar,
+    far: Scalar,
 ) -> Float[Array, "4 4"]:
     """glOrtho: `[[2/(r−l),0,0,−(r+l)/(r−l)],[0,2/(t−b),0,−(t+b)/(t−b)],
     [0,0,−2/(f−n),−(f+n)/(f−n)],[0,0,0,1]]` (`z = −near` → `z_ndc = −1`).
@@ -154,7 +155,7 @@ def _lecture_perspective(e) -> Float[Array, "4 4"]:
     return _rows(e.dtype, (e, 0, 0, 0), (0, e, 0, 0), (0, 0, 1, 0), (0, 0, -1, e))
 
 
-def lecture_perspective(eye_distance: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
+def lecture_perspective(eye_distance: Scalar) -> Float[Array, "4 4"]:
     """`M_proj = [[e,0,0,0],[0,e,0,0],[0,0,1,0],[0,0,−1,e]]`, `e` = eye distance (screen at z = 0).
 
     The eye sits at `z = e` in front of the screen plane `z = 0`; after the divide by
@@ -183,10 +184,10 @@ def _viewport(x, y, w, h) -> Float[Array, "4 4"]:
 
 
 def viewport(
-    x: Float[ArrayLike, ""],
-    y: Float[ArrayLike, ""],
-    width: Float[ArrayLike, ""],
-    height: Float[ArrayLike, ""],
+    x: Scalar,
+    y: Scalar,
+    width: Scalar,
+    height: Scalar,
 ) -> Float[Array, "4 4"]:
     """glViewport(x, y, width, height) with glDepthRange(0, 1), as a 4x4 on NDC points.
 
@@ -211,7 +212,7 @@ def _lecture_window(nx: int, ny: int, w, h) -> Float[Array, "3 3"]:
 
 
 def lecture_window(
-    nx: int, ny: int, w: Float[ArrayLike, ""], h: Float[ArrayLike, ""]
+    nx: int, ny: int, w: Scalar, h: Scalar
 ) -> Float[Array, "3 3"]:
     """Window transform on `(x_p, y_p, 1)`: screen `W × H` (centred) → `Nx × Ny` pixels.
 

@@ -33,6 +33,11 @@ from jaxtyping import Array, Bool, Float, Int
 from . import _exact
 from .clip import clip_near_rows
 
+# Structure-of-arrays rows: one value per sub-triangle (`T = 2F`), per vertex `k` in a 3-tuple.
+TriRow = Float[Array, " T"]
+TriRows3 = tuple[TriRow, TriRow, TriRow]
+IntRows3 = tuple[Int[Array, " T"], Int[Array, " T"], Int[Array, " T"]]
+
 
 class Triangles(eqx.Module):
     """Window-space sub-triangles (`T = 2F`): slot `t = s·F + f` is sub-triangle `s` of face `f`.
@@ -56,15 +61,15 @@ class Triangles(eqx.Module):
     `2 + i`, whether edge `i` (from vertex `i+1` to `i+2`) is decided exactly.
     """
 
-    x: tuple
-    y: tuple
-    z: tuple
-    w: tuple
-    weights: tuple
+    x: TriRows3
+    y: TriRows3
+    z: TriRows3
+    w: TriRows3
+    weights: tuple[TriRows3, TriRows3, TriRows3]
     area2: Float[Array, " T"]
     valid: Bool[Array, " T"]
-    xq: tuple
-    yq: tuple
+    xq: IntRows3
+    yq: IntRows3
     code: Int[Array, " T"]
 
     @property

@@ -36,7 +36,7 @@ from .capacity import _fragments_needed as _fragments_needed  # read by benchmar
 from .capacity import estimate_memory as estimate_memory
 from .mesh import Mesh
 from .raster import expand_fragments, pixel_bounds
-from .shading import Material, check_lights, check_values
+from .shading import Light, Material, check_lights, check_values
 from .surface import SHADING_MODES, prepare_surface
 from .triangles import window_triangles, world_mesh
 from .visibility import soft_candidates, zbuffer
@@ -54,7 +54,7 @@ class Scene(eqx.Module):
 
     mesh: Mesh
     camera: AbstractCamera
-    lights: tuple
+    lights: tuple[Light, ...]
     material: Material
     model: Float[Array, "4 4"]
 

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, Float
 
 from ._args import _as, _float_dtype, _homogeneous, _matrix, _require_nonzero, _rows
 from ._numerics import safe_normalize
+from ._typing import Mat3Like, Mat4Like, Scalar, Vec3Like, Vec4Like
 
 __all__ = [
     "cross_matrix",
@@ -49,7 +50,7 @@ def _rotate(axis: Float[Array, "3"], theta: Float[Array, ""]) -> Float[Array, "4
     return _homogeneous(I + jnp.sin(theta) * K + (1 - jnp.cos(theta)) * (K @ K))
 
 
-def rotate(axis: Float[ArrayLike, "3"], theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
+def rotate(axis: Vec3Like, theta: Scalar) -> Float[Array, "4 4"]:
     """glRotate: rotation by `theta` (radians) about `axis` through the origin.
 
     `axis` (`[3]`) is normalised inside. The matrix is Rodrigues' formula
@@ -80,7 +81,7 @@ def _rotation_from_quaternion(q: Float[Array, "4"]) -> Float[Array, "4 4"]:
     )
 
 
-def rotation_from_quaternion(q: Float[ArrayLike, "4"]) -> Float[Array, "4 4"]:
+def rotation_from_quaternion(q: Vec4Like) -> Float[Array, "4 4"]:
     """Rotation matrix of the quaternion `q = (w, x, y, z)` (scalar first), normalised inside.
 
     `q` and `−q` give the same matrix. A concrete zero quaternion raises `ValueError`; a
@@ -100,7 +101,7 @@ def _rotation_from_rotvec(r: Float[Array, "3"]) -> Float[Array, "4 4"]:
     return _homogeneous(jnp.eye(3, dtype=r.dtype) + a * K + b * (K @ K))
 
 
-def rotation_from_rotvec(r: Float[ArrayLike, "3"]) -> Float[Array, "4 4"]:
+def rotation_from_rotvec(r: Vec3Like) -> Float[Array, "4 4"]:
     """Rotation by the angle `|r|` about the axis `r/|r|` (the exponential map).
 
     `R = I + A·K + B·K²` with `K = [r]×`, `A = sin θ/θ`, `B = (1 − cos θ)/θ² =
@@ -152,7 +153,7 @@ def _rotvec_from_rotation(R: Float[Array, "3 3"]) -> Float[Array, "3"]:
 
 
 def rotvec_from_rotation(
-    R: Float[ArrayLike, "3 3"] | Float[ArrayLike, "4 4"],
+    R: Mat3Like | Mat4Like,
 ) -> Float[Array, "3"]:
     """The rotation vector `θ·axis` of a rotation (`[3, 3]`, or the linear part of `[4, 4]`).
 

@@ -21,10 +21,11 @@ from typing import TYPE_CHECKING
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, Float
 
 from . import transforms
 from ._args import _float_dtype
+from ._typing import Mat4Like, Scalar, Vec3Like
 
 if TYPE_CHECKING:
     from .mesh import Mesh
@@ -51,10 +52,10 @@ class NodeTransform(eqx.Module):
 
     def __init__(
         self,
-        translation: Float[ArrayLike, "3"] = (0.0, 0.0, 0.0),
-        rotation: Float[ArrayLike, "3"] = (0.0, 0.0, 0.0),
-        scale: Float[ArrayLike, "3"] | float = (1.0, 1.0, 1.0),
-        pivot: Float[ArrayLike, "3"] = (0.0, 0.0, 0.0),
+        translation: Vec3Like = (0.0, 0.0, 0.0),
+        rotation: Vec3Like = (0.0, 0.0, 0.0),
+        scale: Vec3Like | Scalar = (1.0, 1.0, 1.0),
+        pivot: Vec3Like = (0.0, 0.0, 0.0),
     ):
         dtype = _float_dtype(translation, rotation, scale, pivot)
         scale = jnp.asarray(scale, dtype)
@@ -125,7 +126,7 @@ class Node(eqx.Module):
         self.children = children
 
 
-def _walk(root: Node, parent: Float[Array, "4 4"] | None):
+def _walk(root: Node, parent: Mat4Like | None):
     """Yield `(node, world_matrix)` depth-first (parents before children); names must be unique."""
     if not isinstance(root, Node):
         raise TypeError(f"scene graph: `root` must be a Node, got {type(root).__name__}")
@@ -147,7 +148,7 @@ def _walk(root: Node, parent: Float[Array, "4 4"] | None):
 
 
 def world_matrices(
-    root: Node, parent: Float[ArrayLike, "4 4"] | None = None
+    root: Node, parent: Mat4Like | None = None
 ) -> dict[str, Float[Array, "4 4"]]:
     """Every node's world matrix `parent · M_root · … · M_node`, keyed by node name.
 
@@ -157,7 +158,7 @@ def world_matrices(
     return {node.name: world for node, world in _walk(root, parent)}
 
 
-def flatten(root: Node, parent: Float[ArrayLike, "4 4"] | None = None) -> Mesh:
+def flatten(root: Node, parent: Mat4Like | None = None) -> Mesh:
     """All meshes of the tree in world space, merged into one `diffrast.mesh.Mesh`.
 
     Each node's mesh goes through `transform_mesh` with its world matrix (normals by the
@@ -241,8 +242,8 @@ def _frame_mesh(radius: float, base: float, tube: float, dtype):
 
 
 def bicycle(
-    wheel_angle: Float[ArrayLike, ""] = 0.0,
-    frame_position: Float[ArrayLike, "3"] = (0.0, 0.0, 0.0),
+    wheel_angle: Scalar = 0.0,
+    frame_position: Vec3Like = (0.0, 0.0, 0.0),
     *,
     wheel_radius: float = 0.35,
     wheel_base: float = 1.05,

@@ -36,6 +36,7 @@ from jaxtyping import Array, Float
 from . import _vec as V
 from ._args import _concrete
 from ._numerics import as_float, clamp, floored_reciprocal, ramp, safe_normalize, safe_pow
+from ._typing import ArrayOrSequence
 
 SPECULAR_MODELS = ("blinn", "phong")
 
@@ -58,7 +59,9 @@ def _fmt(value: np.ndarray):
     return value.tolist() if value.ndim else float(value)
 
 
-def check_values(x: Array, name: str, *, gt=None, ge=None, le=None, nonzero=False) -> Array:
+def check_values(
+    x: ArrayOrSequence, name: str, *, gt=None, ge=None, le=None, nonzero=False
+) -> ArrayOrSequence:
     """Return `x` after rejecting a concrete value that is not finite or breaks a bound.
 
     `name` is the argument as the user wrote it, e.g. ``"Material(shininess=...)"``; the error
@@ -175,7 +178,10 @@ class DirectionalLight(eqx.Module):
 Light = AmbientLight | PointLight | DirectionalLight
 
 
-def check_lights(lights) -> tuple:
+Light = AmbientLight | PointLight | DirectionalLight
+
+
+def check_lights(lights) -> tuple[Light, ...]:
     """Validate a sequence of lights and return it as a tuple."""
     lights = tuple(lights)
     for i, light in enumerate(lights):
@@ -241,7 +247,9 @@ def illuminate_vec(points: V.Vec3, normals: V.Vec3, eye: Float[Array, "3"], c_ob
     return tuple(clamp(ci, 0, 1) for ci in color)
 
 
-def sample_texture(texture: Float[Array, "Ht Wt 3"], uv: Float[Array, "N 2"]) -> Float[Array, "N 3"]:
+def sample_texture(
+    texture: Float[Array, "Ht Wt 3"], uv: Float[Array, "N 2"]
+) -> Float[Array, "N 3"]:
     """Bilinear texture lookup with OpenGL conventions and GL_REPEAT wrapping.
 
     `uv = (0, 0)` is the bottom-left corner of the texture, `(1, 1)` the top-right; the

@@ -23,7 +23,15 @@ from jaxtyping import Array, Float
 from . import _vec as V
 from . import transforms as tf
 from ._numerics import safe_normalize
-from .fragments import Fragments, corner_values, gather_triangle, interpolate, per_triangle
+from .fragments import (
+    Corners,
+    Fragments,
+    PerTriangle,
+    corner_values,
+    gather_triangle,
+    interpolate,
+    per_triangle,
+)
 from .mesh import face_normals, vertex_normals
 from .raster import Triangles
 from .shading import Material, illuminate, illuminate_vec, sample_texture
@@ -40,16 +48,16 @@ class Surface(eqx.Module):
     colours, per triangle for flat and per corner for Gouraud shading, None for Phong.
     """
 
-    view_depth: tuple
-    position: tuple | None
-    normal: tuple | None
-    color: tuple | None
-    uv: tuple | None
+    view_depth: Corners
+    position: Corners | None
+    normal: Corners | None
+    color: Corners | None
+    uv: Corners | None
     texture: Float[Array, "Ht Wt 3"] | None
-    face_normal: tuple | None
-    centroid: tuple | None
+    face_normal: PerTriangle | None
+    centroid: PerTriangle | None
     eye: Float[Array, "3"]
-    lit: tuple | None
+    lit: Corners | PerTriangle | None
     shading: str = eqx.field(static=True)
     two_sided: bool = eqx.field(static=True)
     stacked: bool = eqx.field(static=True, default=False)  # see fragments.interpolate

@@ -27,7 +27,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, Float
 
 from ._args import (
     _as,
@@ -38,6 +38,7 @@ from ._args import (
     _require_nonzero,
 )
 from ._numerics import safe_normalize
+from ._typing import Mat3Like, Mat4Like, Points3Like, Points4Like, Scalar, Vec3Like
 from .projections import frustum as frustum
 from .projections import lecture_perspective as lecture_perspective
 from .projections import lecture_window as lecture_window
@@ -99,7 +100,7 @@ def _translate(t: Float[Array, "3"]) -> Float[Array, "4 4"]:
     return _homogeneous(jnp.eye(3, dtype=t.dtype), t)
 
 
-def translate(t: Float[ArrayLike, "3"]) -> Float[Array, "4 4"]:
+def translate(t: Vec3Like) -> Float[Array, "4 4"]:
     """Translation `T(t)`: `[[I, t], [0, 1]]`, so `T(t) @ [p, 1] = [p + t, 1]`."""
     return _translate(_as(t, _float_dtype(t), (3,), "t", "translate"))
 
@@ -119,7 +120,7 @@ def _scale(s: Float[Array, "3"]) -> Float[Array, "4 4"]:
     return _homogeneous(jnp.diag(s))
 
 
-def scale(s: Float[ArrayLike, "3"] | float) -> Float[Array, "4 4"]:
+def scale(s: Vec3Like | Scalar) -> Float[Array, "4 4"]:
     """Scale about the origin `S(s) = diag(sx, sy, sz, 1)`; a scalar `s` scales uniformly."""
     return _scale(_scale_vector(s, _float_dtype(s), "s", "scale"))
 
@@ -132,17 +133,17 @@ def _plane_rotation(theta: Float[Array, ""], i: int, j: int) -> Float[Array, "4 
     return M.at[i, i].set(c).at[i, j].set(-s).at[j, i].set(s).at[j, j].set(c)
 
 
-def rotate_x(theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
+def rotate_x(theta: Scalar) -> Float[Array, "4 4"]:
     """`R_x(θ)`: `[[1,0,0],[0,c,−s],[0,s,c]]` (turns ŷ towards ẑ)."""
     return _plane_rotation(_as(theta, _float_dtype(theta), (), "theta", "rotate_x"), 1, 2)
 
 
-def rotate_y(theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
+def rotate_y(theta: Scalar) -> Float[Array, "4 4"]:
     """`R_y(θ)`: `[[c,0,s],[0,1,0],[−s,0,c]]` (turns ẑ towards x̂)."""
     return _plane_rotation(_as(theta, _float_dtype(theta), (), "theta", "rotate_y"), 2, 0)
 
 
-def rotate_z(theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
+def rotate_z(theta: Scalar) -> Float[Array, "4 4"]:
     """`R_z(θ)`: `[[c,−s,0],[s,c,0],[0,0,1]]` (turns x̂ towards ŷ)."""
     return _plane_rotation(_as(theta, _float_dtype(theta), (), "theta", "rotate_z"), 0, 1)
 
@@ -152,7 +153,7 @@ def rotate_z(theta: Float[ArrayLike, ""]) -> Float[Array, "4 4"]:
 # --------------------------------------------------------------------------------------------
 
 
-def compose(*Ms: Float[ArrayLike, "4 4"]) -> Float[Array, "4 4"]:
+def compose(*Ms: Mat4Like) -> Float[Array, "4 4"]:
     """`M1 @ M2 @ … @ Mk`: the rightmost matrix acts on points first (at least one matrix)."""
     if not Ms:
         raise ValueError("compose: needs at least one matrix")
@@ -161,9 +162,9 @@ def compose(*Ms: Float[ArrayLike, "4 4"]) -> Float[Array, "4 4"]:
 
 
 def trs(
-    translation: Float[ArrayLike, "3"],
-    rotation: Float[ArrayLike, "4 4"] | Float[ArrayLike, "3 3"],
-    scale: Float[ArrayLike, "3"] | float,
+    translation: Vec3Like,
+    rotation: Mat4Like | Mat3Like,
+    scale: Vec3Like | Scalar,
 ) -> Float[Array, "4 4"]:
     """`T(translation) · R · S(scale)`: scale first, then rotate, then translate (`M_t`).
 
@@ -187,7 +188,7 @@ def _about(p: Float[Array, "3"], M: Float[Array, "4 4"]) -> Float[Array, "4 4"]:
 
 
 def rotate_about(
-    point: Float[ArrayLike, "3"], axis: Float[ArrayLike, "3"], theta: Float[ArrayLike, ""]
+    point: Vec3Like, axis: Vec3Like, theta: Scalar
 ) -> Float[Array, "4 4"]:
     """Rotation about the line through `point` along `axis`: `T(p) · R(axis, θ) · T(−p)`."""
     dtype = _float_dtype(point, axis, theta)
@@ -199,7 +200,7 @@ def rotate_about(
 
 
 def scale_about(
-    point: Float[ArrayLike, "3"], s: Float[ArrayLike, "3"] | float
+    point: Vec3Like, s: Vec3Like | Scalar
 ) -> Float[Array, "4 4"]:
     """Scale about `point` (which stays fixed): `T(p) · S(s) · T(−p)`."""
     dtype = _float_dtype(point, s)
@@ -213,7 +214,7 @@ def _invert_affine(M: Float[Array, "4 4"]) -> Float[Array, "4 4"]:
     return _homogeneous(A_inv, -A_inv @ M[:3, 3])
 
 
-def invert_affine(M: Float[ArrayLike, "4 4"]) -> Float[Array, "4 4"]:
+def invert_affine(M: Mat4Like) -> Float[Array, "4 4"]:
     """Inverse of an affine `M = [[A, t], [0, 1]]`: `[[A⁻¹, −A⁻¹·t], [0, 1]]`.
 
     A concrete `M` whose last row is not `(0, 0, 0, 1)` raises `ValueError` (use
@@ -231,7 +232,7 @@ def _normal_matrix(A: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
     return jnp.linalg.inv(A).T
 
 
-def normal_matrix(M: Float[ArrayLike, "4 4"] | Float[ArrayLike, "3 3"]) -> Float[Array, "3 3"]:
+def normal_matrix(M: Mat4Like | Mat3Like) -> Float[Array, "3 3"]:
     """`(A⁻¹)ᵀ` for the linear part `A` of `M`: maps normals so they stay perpendicular to the
     transformed tangents (`A·t`). The result is not normalised; renormalise the normals."""
     return _normal_matrix(_matrix(M, "M", "normal_matrix", ((3, 3), (4, 4)))[:3, :3])
@@ -256,7 +257,7 @@ def _matrix_and_points(M, p, name: str, fn: str) -> tuple[Array, Array]:
 
 
 def transform_points(
-    M: Float[ArrayLike, "4 4"], p: Float[ArrayLike, "N 3"]
+    M: Mat4Like, p: Points3Like
 ) -> Float[Array, "N 3"]:
     """Affine image of points (`w = 1`, no divide): `p @ A.T + t` for `M = [[A, t], ...]`.
 
@@ -267,7 +268,7 @@ def transform_points(
 
 
 def transform_points_homogeneous(
-    M: Float[ArrayLike, "4 4"], p: Float[ArrayLike, "N 3"]
+    M: Mat4Like, p: Points3Like
 ) -> Float[Array, "N 4"]:
     """`M @ [p, 1]` for each point: `[N, 3]` → `[N, 4]` (e.g. clip coordinates)."""
     M, p = _matrix_and_points(M, p, "p", "transform_points_homogeneous")
@@ -275,14 +276,14 @@ def transform_points_homogeneous(
 
 
 def transform_vectors(
-    M: Float[ArrayLike, "4 4"], v: Float[ArrayLike, "N 3"]
+    M: Mat4Like, v: Points3Like
 ) -> Float[Array, "N 3"]:
     """Directions (`w = 0`, translation ignored): `v @ A.T`. For normals use `normal_matrix`."""
     M, v = _matrix_and_points(M, v, "v", "transform_vectors")
     return v @ M[:3, :3].T
 
 
-def perspective_divide(clip: Float[ArrayLike, "N 4"]) -> Float[Array, "N 3"]:
+def perspective_divide(clip: Points4Like) -> Float[Array, "N 3"]:
     """`clip[:, :3] / clip[:, 3]` (NDC). No guard: clip against the near plane first
     (`diffrast.clip`), which keeps `w > 0`."""
     clip = _points(clip, _float_dtype(clip), "clip", "perspective_divide", width=4)
@@ -318,7 +319,7 @@ def _look_at_args(eye, target, up, fn: str) -> tuple[Array, Array, Array]:
 
 
 def look_at_basis(
-    eye: Float[ArrayLike, "3"], target: Float[ArrayLike, "3"], up: Float[ArrayLike, "3"]
+    eye: Vec3Like, target: Vec3Like, up: Vec3Like
 ) -> tuple[Float[Array, "3"], Float[Array, "3"], Float[Array, "3"]]:
     """The camera's orthonormal, right-handed basis `(u, v, n)` (`u × v = n`).
 
@@ -338,7 +339,7 @@ def _look_at(eye: Array, target: Array, up: Array) -> Float[Array, "4 4"]:
 
 
 def look_at(
-    eye: Float[ArrayLike, "3"], target: Float[ArrayLike, "3"], up: Float[ArrayLike, "3"]
+    eye: Vec3Like, target: Vec3Like, up: Vec3Like
 ) -> Float[Array, "4 4"]:
     """The viewing transform `M_view = R_view · T_view` with the centre of projection at `eye`.
 

@@ -75,3 +75,27 @@ def parse_text(text: str, base_dir=".") -> sf.SceneSpec:
     import tomllib
 
     return sf.parse_scene(tomllib.loads(textwrap.dedent(text)), base_dir)
+
+
+# --------------------------------------------------------------------------------------------
+# Ill-typed input on purpose (appended by the jaxtyping-hook work).
+
+import contextlib  # noqa: E402
+
+import jaxtyping  # noqa: E402
+
+
+@contextlib.contextmanager
+def unchecked():
+    """Run the block with jaxtyping's checks off.
+
+    Only for calls that pass input of the wrong shape or type *on purpose*, to test diffrast's
+    own error (the `ValueError` naming the argument that a user sees without the pytest hook
+    of pyproject.toml, which would otherwise reject the call first).
+    """
+    before = jaxtyping.config.jaxtyping_disable
+    jaxtyping.config.update("jaxtyping_disable", True)
+    try:
+        yield
+    finally:
+        jaxtyping.config.update("jaxtyping_disable", before)

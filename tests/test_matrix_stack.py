@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import unchecked
 
 from diffrast import transforms as T
 from diffrast.matrix_stack import MatrixStack
@@ -73,6 +74,7 @@ def test_load_and_load_identity():
     close(stack.load_identity().top, np.eye(4))
 
 
+@unchecked()  # ill-typed input on purpose
 def test_bad_matrices_raise_naming_the_argument():
     with pytest.raises(ValueError, match="`M`"):
         MatrixStack.create().load(np.eye(3))

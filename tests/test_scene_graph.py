@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import unchecked
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
@@ -78,7 +79,7 @@ def test_node_transform_gradients_in_every_parameter():
 def test_node_transform_validation_and_dtype():
     with pytest.raises(ValueError, match="`pivot`"):
         NodeTransform(pivot=[1.0, 2.0])
-    with pytest.raises(ValueError, match="`scale`"):
+    with pytest.raises(ValueError, match="`scale`"), unchecked():
         NodeTransform(scale=np.ones(4))
     nt = NodeTransform(translation=np.ones(3, np.float32))
     assert nt.rotation.dtype == jnp.float32 and nt.matrix().dtype == jnp.float32
@@ -107,7 +108,7 @@ def test_world_matrices_compose_parent_times_local():
 def test_node_validation():
     with pytest.raises(ValueError, match="`name`"):
         Node("")
-    with pytest.raises(TypeError, match="`transform`"):
+    with pytest.raises(TypeError, match="`transform`"), unchecked():
         Node("x", transform=np.eye(4))
     with pytest.raises(TypeError, match=r"`children\[0\]`"):
         Node("x", children=["y"])

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import unchecked
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
@@ -368,7 +369,7 @@ def test_errors_name_the_argument():
         (lambda: T.perspective_divide(np.ones((5, 3))), "`clip`"),
     ]
     for fn, needle in cases:
-        with pytest.raises(ValueError, match=needle.replace("(", r"\(")):
+        with pytest.raises(ValueError, match=needle.replace("(", r"\(")), unchecked():
             fn()
 
 
