@@ -252,7 +252,7 @@ def save_image(path: PathLike, image) -> None:
     _atomic_write(path, buffer.getvalue())
 
 
-def save_gif(path: PathLike, frames: Sequence | np.ndarray, fps: float = 20.0) -> None:
+def save_gif(path: PathLike, frames: Sequence | np.ndarray, fps: float | int = 20.0) -> None:
     """Write an animated GIF (looping forever) atomically.
 
     Args:

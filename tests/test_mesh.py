@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import unchecked
 from jax.test_util import check_grads
 
 from diffrast.mesh import (
@@ -112,7 +113,7 @@ def test_vertex_normals_angle_weighting():
 
 def test_vertex_normals_rejects_unknown_weighting():
     v, f = _random_mesh()
-    with pytest.raises(ValueError, match="weighting"):
+    with pytest.raises(ValueError, match="weighting"), unchecked():
         vertex_normals(jnp.asarray(v), jnp.asarray(f), weighting="cotangent")
 
 
@@ -363,5 +364,5 @@ def test_transform_mesh_is_differentiable_in_the_matrix():
         return jnp.sum(transform_mesh(sphere, matrix).vertices ** 2)
 
     check_grads(loss, (jnp.array([0.1, 0.2, 0.3]),), order=1, modes=("fwd", "rev"))
-    with pytest.raises(ValueError, match=r"\(4, 4\)"):
+    with pytest.raises(ValueError, match=r"\(4, 4\)"), unchecked():
         transform_mesh(sphere, np.eye(3))
