@@ -1,5 +1,5 @@
-"""``python -m diffrast``: the renderer's command line (``render``; the ``diffrast`` console
-script and ``python -m fitting.app`` add ``fit`` and ``demo``)."""
+"""`python -m diffrast`: the renderer's command line (`render`; the `diffrast` console
+script and `python -m fitting.app` add `fit` and `demo`)."""
 
 import sys
 

@@ -41,11 +41,15 @@ _LIMB_MASK = (1 << _LIMB_BITS) - 1
 def snap(v: Array) -> tuple[Int[Array, "*shape"], Bool[Array, "*shape"]]:
     """Window coordinates to fixed point: `(round(v · 256), inside the guard band)`.
 
-    **Arguments:** `v` float window coordinates (any shape).
+    **Arguments:**
 
-    **Returns:** `(q, ok)`: int32 fixed-point coordinates in units of 1/256 px (0 where not
-    `ok`) and whether `|v| < GUARD_BAND_PX` (False for NaN and ±inf). Scaling by a power of
-    two and rounding to an integer are exact, so `q` does not depend on rounding either.
+    - `v`: float window coordinates, any shape `[*shape]`.
+
+    **Returns:**
+
+    `(q, ok)`, both `[*shape]`: int32 fixed-point coordinates in units of 1/256 px (0 where
+    not `ok`) and whether `|v| < GUARD_BAND_PX` (False for NaN and ±inf). Scaling by a power
+    of two and rounding to an integer are exact, so `q` does not depend on rounding either.
     """
     s = jnp.round(jax.lax.stop_gradient(v) * SUBPIXEL)
     ok = jnp.abs(s) < _FIXED_LIMIT

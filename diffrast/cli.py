@@ -1,18 +1,18 @@
-"""The renderer's command line, and the machinery every ``diffrast`` command shares.
+"""The renderer's command line, and the machinery every `diffrast` command shares.
 
-* ``diffrast render SCENE.toml [-o OUT.png] [--mode hard|soft] [--shading flat|gouraud|phong]
-  [--size WxH]``: render a scene file (see `diffrast.scene_file`) to a PNG.
-* ``diffrast --version``.
+* `diffrast render SCENE.toml [-o OUT.png] [--mode hard|soft] [--shading flat|gouraud|phong]
+  [--size WxH]`: render a scene file (see `diffrast.scene_file`) to a PNG.
+* `diffrast --version`.
 
-``python -m diffrast`` runs this renderer-only command line. The ``diffrast`` console script
+`python -m diffrast` runs this renderer-only command line. The `diffrast` console script
 is the application's (`fitting.app.cli`): the same parser and error handling, with the
-``fit`` and ``demo`` commands added through ``main(argv, commands=...)``, so this package
+`fit` and `demo` commands added through `main(argv, commands=...)`, so this package
 never imports the fitting package.
 
 Return codes: 0 success, 1 a runtime failure (an output file could not be written, the
 renderer failed), 2 a usage error or an invalid scene file, mesh or image (one line on stderr
 that names the key or file at fault), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
-Every error is one line ``diffrast: error: ...`` without a traceback; ``--debug`` (before or
+Every error is one line `diffrast: error: ...` without a traceback; `--debug` (before or
 after the command) lets exceptions through with their tracebacks. Output paths are checked
 before any work is done, and outputs are written atomically (an interrupted write leaves
 neither a partial file nor a hidden temporary file).
@@ -55,7 +55,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def print_error(message: str) -> None:
-    """One line ``diffrast: error: message`` on stderr."""
+    """One line `diffrast: error: message` on stderr."""
     print(f"{PROG}: error: {message}", file=sys.stderr)
 
 
@@ -68,8 +68,8 @@ class _Terminated(BaseException):
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: ``diffrast: error: ...`` and exit code 2 (no usage
-    block; the message points at ``--help``)."""
+    """argparse with one-line errors: `diffrast: error: ...` and exit code 2 (no usage
+    block; the message points at `--help`)."""
 
     def error(self, message: str):
         print_error(f"{message} (see {self.prog} --help)")
@@ -91,7 +91,7 @@ def _number(kind, text: str, lo, hi, lo_open: bool):
 
 
 def int_at_least(lo: int, hi: int | None = None):
-    """argparse ``type=``: an integer in ``[lo, hi]``."""
+    """argparse `type=`: an integer in `[lo, hi]`."""
     def parse(text: str) -> int:
         return _number(int, text, lo, hi, lo_open=False)
     parse.__name__ = "integer"
@@ -99,7 +99,7 @@ def int_at_least(lo: int, hi: int | None = None):
 
 
 def positive_float(text: str) -> float:
-    """argparse ``type=``: a finite number > 0."""
+    """argparse `type=`: a finite number > 0."""
     return _number(float, text, 0, None, lo_open=True)
 
 
@@ -142,9 +142,9 @@ def check_output_folder(path: Path, option: str = "-o") -> None:
 
 
 def _render_spec(spec: sf.SceneSpec):
-    """Build and render ``spec``; returns ``(rgb as numpy [H W 3], seconds)``.
+    """Build and render `spec`; returns `(rgb as numpy [H W 3], seconds)`.
 
-    ``diffrast.render`` is jit-compiled itself (and plans its fragment capacity from the
+    `diffrast.render` is jit-compiled itself (and plans its fragment capacity from the
     concrete scene), so it is called directly. The time is wall-clock for this first call,
     compilation included.
     """
@@ -203,14 +203,14 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def add_debug(p: argparse.ArgumentParser, default=argparse.SUPPRESS) -> None:
-    """The ``--debug`` flag (also accepted after a command)."""
+    """The `--debug` flag (also accepted after a command)."""
     p.add_argument("--debug", action="store_true", default=default,
                    help="show Python tracebacks instead of one-line errors")
 
 
 def build_parser(commands: Sequence = ()) -> argparse.ArgumentParser:
-    """The argument parser: ``render`` plus each ``add_command(subparsers)`` of `commands`
-    (each adds one subcommand whose ``func(args) -> int`` runs it)."""
+    """The argument parser: `render` plus each `add_command(subparsers)` of `commands`
+    (each adds one subcommand whose `func(args) -> int` runs it)."""
     parser = _Parser(
         prog=PROG, description="diffrast: a differentiable mesh renderer in JAX."
     )

@@ -30,11 +30,16 @@ def clip_near(
 ) -> tuple[Float[Array, "F 2 3 3"], Bool[Array, "F 2"]]:
     """Clip each triangle against the near plane `z + w ≥ 0`.
 
-    **Arguments:** `clip` the clip-space vertices of each face (`[F, 3, 4]`, CCW order).
+    **Arguments:**
 
-    **Returns:** `(weights, valid)`: `weights[f, s]` (`[3, 3]`) expresses sub-triangle `s` of
-    face `f` in barycentric coordinates of the original face (row = sub-triangle vertex), with
-    the original winding preserved; `valid[f, s]` says whether that slot holds a triangle.
+    - `clip`: `[F, 3, 4]` the clip-space vertices of each face, CCW order.
+
+    **Returns:**
+
+    `(weights, valid)`, `[F, 2, 3, 3]` and `[F, 2]`: `weights[f, s]` (`[3, 3]`) expresses
+    sub-triangle `s` of face `f` in barycentric coordinates of the original face (row =
+    sub-triangle vertex), with the original winding preserved; `valid[f, s]` says whether that
+    slot holds a triangle.
     """
     first, second, valid = clip_near_rows([clip[:, i, 2] + clip[:, i, 3] for i in range(3)])
     weights = jnp.stack([jnp.stack([jnp.stack(row, axis=-1) for row in sub], axis=-2)

@@ -26,10 +26,14 @@ def ndc_per_px(width: int, height: int) -> float:
 class SoftCoverage(eqx.Module):
     """The soft rasteriser's coverage and depth model for one `W × H` image.
 
-    **Fields:** `sigma` (σ, blur of the coverage, NDC units²), `gamma` (γ, softmax
-    temperature of the depth), `eps` (coverage floor, in (0, 0.5)), `near`, `far` (the
-    camera's planes), `background_depth` (`z_norm` of the background), all scalar arrays;
-    `width`, `height` static ints.
+    **Fields:**
+
+    - `sigma`: `[]` σ, blur of the coverage (NDC units²).
+    - `gamma`: `[]` γ, softmax temperature of the depth.
+    - `eps`: `[]` coverage floor, in (0, 0.5).
+    - `near`, `far`: `[]` the camera's planes.
+    - `background_depth`: `[]` `z_norm` of the background.
+    - `width`, `height`: static ints, the image size.
     """
 
     sigma: Float[Array, ""]

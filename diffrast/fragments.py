@@ -30,12 +30,16 @@ PerTriangle = tuple[TriRow, ...]
 class Fragments(eqx.Module):
     """Per-pair geometry for `N` (pixel, triangle) pairs.
 
-    **Fields:** `tri` Int[N] sub-triangle index, `face` Int[N] its mesh face,
-    `bary` 3-tuple of Float[N]: perspective-correct barycentrics over the sub-triangle's
-    corners (clamped onto the triangle for pixels outside it), `z_ndc` Float[N] NDC depth
-    (None unless asked for), `inside` Bool[N] pixel centre inside the triangle,
-    `signed_dist2` Float[N] `+d²` inside, `−d²` outside, `d` the distance in pixels from the
-    pixel centre to the triangle's boundary (None unless asked for).
+    **Fields:**
+
+    - `tri`: `[N]` int, the sub-triangle index.
+    - `face`: `[N]` int, its mesh face.
+    - `bary`: 3-tuple of `[N]` floats, the perspective-correct barycentrics over the
+        sub-triangle's corners (clamped onto the triangle for pixels outside it).
+    - `z_ndc`: `[N]` NDC depth (None unless asked for).
+    - `inside`: `[N]` bool, pixel centre inside the triangle.
+    - `signed_dist2`: `[N]`, `+d²` inside, `−d²` outside, `d` the distance in pixels from the
+        pixel centre to the triangle's boundary (None unless asked for).
     """
 
     tri: Int[Array, " N"]

@@ -40,19 +40,19 @@ PathLike = str | os.PathLike
 
 @contextlib.contextmanager
 def atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
-    """Write a file atomically: yield a temporary path next to ``path``; replace ``path`` by it.
+    """Write a file atomically: yield a temporary path next to `path`; replace `path` by it.
 
     Write the new content to the yielded path (a new, empty file in the same folder, with the
     same suffix). When the block ends without an exception the file is flushed to disk
-    (``os.fsync``), gets the mode of the file it replaces (0o644 for a new file) and replaces
-    ``path`` with ``os.replace``, so a reader never sees a half-written file. On any exception
-    (``KeyboardInterrupt`` included) the temporary file is removed and ``path`` is untouched.
+    (`os.fsync`), gets the mode of the file it replaces (0o644 for a new file) and replaces
+    `path` with `os.replace`, so a reader never sees a half-written file. On any exception
+    (`KeyboardInterrupt` included) the temporary file is removed and `path` is untouched.
     A Ctrl-C that arrived while writing (deferred, see `diffrast._interrupt`) discards the new
-    file and raises ``KeyboardInterrupt`` instead of replacing ``path``.
+    file and raises `KeyboardInterrupt` instead of replacing `path`.
 
     **Arguments:**
 
-    - `path`: the destination file; its folder must exist (``FileNotFoundError`` otherwise).
+    - `path`: the destination file; its folder must exist (`FileNotFoundError` otherwise).
 
     **Returns:**
 
@@ -84,7 +84,7 @@ def atomic_path(path: PathLike) -> Iterator[pathlib.Path]:
 
 
 def _atomic_write(path: PathLike, data: bytes | str) -> None:
-    """Write ``data`` (str as UTF-8, newlines as written) to ``path`` through `atomic_path`.
+    """Write `data` (str as UTF-8, newlines as written) to `path` through `atomic_path`.
     Images, meshes and the fit's JSON are written with it."""
     if isinstance(data, str):
         data = data.encode("utf-8")
@@ -103,10 +103,10 @@ def _existing_file(path: PathLike, what: str) -> pathlib.Path:
 
 
 def to_uint8(values) -> np.ndarray:
-    """Float colour values → 8 bits: ``round(255·clip(x, 0, 1))`` as uint8, any shape.
+    """Float colour values → 8 bits: `round(255·clip(x, 0, 1))` as uint8, any shape.
 
     The one float → uint8 conversion of diffrast (images, textures, vertex colours). Raises
-    ``ValueError`` for NaN or infinite values.
+    `ValueError` for NaN or infinite values.
     """
     values = np.asarray(values, dtype=np.float64)
     if not np.all(np.isfinite(values)):
@@ -128,7 +128,7 @@ def _png_bit_depth(path: pathlib.Path) -> int | None:
 
 
 def _read_png16(path: pathlib.Path) -> np.ndarray:
-    """Decode a 16-bit PNG with pypng: ``[H, W, C]`` uint16, C = 1, 2, 3 or 4 (a tRNS colour
+    """Decode a 16-bit PNG with pypng: `[H, W, C]` uint16, C = 1, 2, 3 or 4 (a tRNS colour
     key on grey/RGB images becomes an alpha channel)."""
     with open(path, "rb") as f:
         width, height, rows, info = png.Reader(file=f).asDirect()
@@ -137,7 +137,7 @@ def _read_png16(path: pathlib.Path) -> np.ndarray:
 
 
 def _png16_bytes(pixels: np.ndarray, path: pathlib.Path) -> bytes:
-    """``[H, W]`` / ``[H, W, 3|4]`` uint16 as the bytes of a 16-bit PNG (pypng)."""
+    """`[H, W]` / `[H, W, 3|4]` uint16 as the bytes of a 16-bit PNG (pypng)."""
     if path.suffix.lower() != ".png":
         raise ValueError(
             f"save_image: a uint16 image can only be written as a 16-bit PNG; got '{path}' "
@@ -155,7 +155,7 @@ def _png16_bytes(pixels: np.ndarray, path: pathlib.Path) -> bytes:
 
 
 def _pillow_image(path: pathlib.Path) -> tuple[np.ndarray, float]:
-    """Read an 8-bit (or 16-bit grey) image with Pillow: ``([H, W, C] array, full scale)``."""
+    """Read an 8-bit (or 16-bit grey) image with Pillow: `([H, W, C] array, full scale)`."""
     with Image.open(path) as im:
         im.load()
         if im.mode in ("I;16", "I;16L", "I;16B", "I;16N"):
@@ -166,7 +166,7 @@ def _pillow_image(path: pathlib.Path) -> tuple[np.ndarray, float]:
 
 
 def load_image(path: PathLike) -> np.ndarray:
-    """Read an image as float32 ``[H, W, 3]`` RGB or ``[H, W, 4]`` RGBA in [0, 1], top row first.
+    """Read an image as float32 `[H, W, 3]` RGB or `[H, W, 4]` RGBA in [0, 1], top row first.
 
     8-bit images (PNG, JPEG, anything Pillow reads) are divided by 255; 16-bit PNGs keep all
     16 bits (divided by 65535). Grey images are expanded to RGB; an alpha channel (or a PNG
@@ -179,7 +179,7 @@ def load_image(path: PathLike) -> np.ndarray:
 
 def load_image_levels(path: PathLike) -> np.ndarray:
     """`load_image` without the scaling: the stored integers, uint8 or uint16 (16-bit PNGs,
-    16-bit grey images) ``[H, W, 3|4]``. The dtype says how finely the image was quantised
+    16-bit grey images) `[H, W, 3|4]`. The dtype says how finely the image was quantised
     (what `fitting.Target` uses for honest standard errors)."""
     path = _existing_file(path, "load_image")
     if _png_bit_depth(path) == 16:
@@ -204,7 +204,7 @@ def load_image_levels(path: PathLike) -> np.ndarray:
 
 
 def _image_array(image, what: str) -> np.ndarray:
-    """``[H, W]`` / ``[H, W, 1|3|4]`` → ``[H, W]`` / ``[H, W, 3|4]``, else ``ValueError``."""
+    """`[H, W]` / `[H, W, 1|3|4]` → `[H, W]` / `[H, W, 3|4]`, else `ValueError`."""
     image = np.asarray(image)
     if image.ndim == 3 and image.shape[-1] == 1:
         image = image[..., 0]
@@ -217,7 +217,7 @@ def _image_array(image, what: str) -> np.ndarray:
 
 
 def _image_to_uint8(image, what: str) -> np.ndarray:
-    """``[H, W]`` / ``[H, W, 1|3|4]`` float in [0, 1] (or uint8) → uint8 ``[H, W(, C)]``."""
+    """`[H, W]` / `[H, W, 1|3|4]` float in [0, 1] (or uint8) → uint8 `[H, W(, C)]`."""
     image = _image_array(image, what)
     if image.dtype == np.uint8:
         return image
@@ -229,10 +229,10 @@ def _image_to_uint8(image, what: str) -> np.ndarray:
 
 
 def save_image(path: PathLike, image) -> None:
-    """Write an ``[H, W, 3]`` RGB or ``[H, W, 4]`` RGBA (or ``[H, W]`` grey) image atomically.
+    """Write an `[H, W, 3]` RGB or `[H, W, 4]` RGBA (or `[H, W]` grey) image atomically.
 
-    Float values are stored as 8 bits, ``round(255·clip(C, 0, 1))`` (`to_uint8`); uint8 input
-    is stored as is; uint16 input is stored as a 16-bit PNG (the suffix must be ``.png``;
+    Float values are stored as 8 bits, `round(255·clip(C, 0, 1))` (`to_uint8`); uint8 input
+    is stored as is; uint16 input is stored as a 16-bit PNG (the suffix must be `.png`;
     `load_image_levels` reads the same integers back). Row 0 is the top row. The format comes
     from the suffix (PNG recommended; JPEG has no alpha channel).
     """
@@ -255,11 +255,12 @@ def save_image(path: PathLike, image) -> None:
 def save_gif(path: PathLike, frames: Sequence | np.ndarray, fps: float | int = 20.0) -> None:
     """Write an animated GIF (looping forever) atomically.
 
-    Args:
-        path: destination ``.gif``.
-        frames: ``[T, H, W, 3]`` float in [0, 1] (``round(255·clip)``) or uint8, or a sequence
-            of ``[H, W, 3]`` frames.
-        fps: frames per second (GIF stores the delay in 1/100 s, so it is rounded).
+    **Arguments:**
+
+    - `path`: destination `.gif`.
+    - `frames`: `[T, H, W, 3]` float in [0, 1] (`round(255·clip)`) or uint8, or a sequence
+        of `[H, W, 3]` frames.
+    - `fps`: frames per second (GIF stores the delay in 1/100 s, so it is rounded).
     """
     if fps <= 0:
         raise ValueError(f"save_gif(fps=...) must be positive; got {fps}")

@@ -1,8 +1,8 @@
 """Triangle meshes: the `Mesh` container, face/vertex normals, merging and transforming.
 
 Conventions (docs/DESIGN.md): faces are counter-clockwise seen from the outside, so the face
-normal of ``(v0, v1, v2)`` is ``normalize((v1 − v0) × (v2 − v1))`` (``e1 × e2 / |e1 × e2|`` with
-``e1 = v1 − v0``, ``e2 = v2 − v1``).
+normal of `(v0, v1, v2)` is `normalize((v1 − v0) × (v2 − v1))` (`e1 × e2 / |e1 × e2|` with
+`e1 = v1 − v0`, `e2 = v2 − v1`).
 Every function follows the floating dtype of its inputs and is jit/vmap/grad-compatible.
 """
 
@@ -40,15 +40,15 @@ _WEIGHTINGS = ("uniform", "area", "angle")
 
 
 def _describe(x) -> str:
-    """``float32[12,3]``-style description of an array (or the Python type of a non-array)."""
+    """`float32[12,3]`-style description of an array (or the Python type of a non-array)."""
     if not hasattr(x, "shape") or not hasattr(x, "dtype"):
         return type(x).__name__
     return f"{np.dtype(x.dtype).name}[{','.join(str(d) for d in x.shape)}]"
 
 
 def _float_field(x, name: str, *, scale_hint: bool = False):
-    """Convert ``x`` for field ``name``: floating arrays keep their dtype (float64 stays float64
-    only with x64 on), lists and integer arrays become float32. With ``scale_hint`` (colours,
+    """Convert `x` for field `name`: floating arrays keep their dtype (float64 stays float64
+    only with x64 on), lists and integer arrays become float32. With `scale_hint` (colours,
     textures) integer input is an error, since 0–255 values would silently be 255× too bright."""
     if x is None:
         return None
@@ -76,7 +76,7 @@ def _converter(name: str, *, scale_hint: bool = False):
 
 
 def _index_field(x):
-    """Integer face arrays become int32; anything else is left for ``__check_init__`` to reject
+    """Integer face arrays become int32; anything else is left for `__check_init__` to reject
     with a message that shows what was passed."""
     if not isinstance(x, jax.Array):
         x = np.asarray(x)
@@ -115,15 +115,16 @@ def _check_finite(x, name: str) -> None:
 class Mesh(eqx.Module):
     """A triangle mesh (a pytree: every array is a leaf, so it passes through jit/vmap/grad).
 
-    Attributes:
-        vertices: ``[V, 3]`` float positions.
-        faces: ``[F, 3]`` int32 vertex indices, counter-clockwise seen from outside.
-        normals: ``[V, 3]`` float unit vertex normals, or None (see `Mesh.with_vertex_normals`).
-        colors: ``[V, 3]`` float linear RGB in [0, 1] per vertex, or None.
-        uvs: ``[V, 2]`` float texture coordinates, OpenGL/OBJ convention: ``(0, 0)`` is the
-            bottom-left corner of the texture image and ``(1, 1)`` the top-right one.
-        texture: ``[Ht, Wt, 3]`` float RGB in [0, 1], stored top row first (like every image in
-            diffrast), so ``v`` maps to row ``(1 − v)·Ht``; requires ``uvs``.
+    **Fields:**
+
+    - `vertices`: `[V, 3]` float positions.
+    - `faces`: `[F, 3]` int32 vertex indices, counter-clockwise seen from outside.
+    - `normals`: `[V, 3]` float unit vertex normals, or None (see `Mesh.with_vertex_normals`).
+    - `colors`: `[V, 3]` float linear RGB in [0, 1] per vertex, or None.
+    - `uvs`: `[V, 2]` float texture coordinates, OpenGL/OBJ convention: `(0, 0)` is the
+        bottom-left corner of the texture image and `(1, 1)` the top-right one.
+    - `texture`: `[Ht, Wt, 3]` float RGB in [0, 1], stored top row first (like every image in
+        diffrast), so `v` maps to row `(1 − v)·Ht`; requires `uvs`.
 
     The constructor converts lists and NumPy arrays (floating arrays keep their dtype, float64
     only when x64 is enabled; Python lists and integer vertices → float32; faces → int32) and
@@ -131,7 +132,7 @@ class Mesh(eqx.Module):
     rejected rather than guessed).
     Out-of-range face indices and NaN/inf values (vertices, normals, colours, uvs, texture)
     are rejected whenever the arrays are concrete (not traced). A mesh may have no faces
-    (``faces=[]``), but `diffrast.Scene` refuses to render one.
+    (`faces=[]`), but `diffrast.Scene` refuses to render one.
     """
 
     vertices: Float[Array, "V 3"] = eqx.field(converter=_converter("vertices"))
@@ -199,7 +200,7 @@ class Mesh(eqx.Module):
         return self.faces.shape[0]
 
     def with_vertex_normals(self, weighting: Weighting = "uniform") -> Mesh:
-        """A copy with ``normals`` set to `vertex_normals` of this mesh (``[V, 3]``)."""
+        """A copy with `normals` set to `vertex_normals` of this mesh (`[V, 3]`)."""
         return dataclasses.replace(
             self, normals=vertex_normals(self.vertices, self.faces, weighting)
         )
@@ -209,7 +210,7 @@ class Mesh(eqx.Module):
 
 
 def _safe_normalize(x: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
-    """``x / |x|``, and the zero vector (with zero gradient) where ``|x| = 0``."""
+    """`x / |x|`, and the zero vector (with zero gradient) where `|x| = 0`."""
     norm = safe_norm(x)
     ok = norm > 0  # safe_norm is exactly 0 where |x|² ≤ tiny, and > 0 elsewhere
     return jnp.where(ok[..., None], x / jnp.where(ok, norm, 1)[..., None], 0)
@@ -220,14 +221,14 @@ def _corners(vertices, faces):
 
 
 def _face_cross(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, "F 3"]:
-    """``(v1 − v0) × (v2 − v1)`` per face: direction of the CCW normal, length twice the area."""
+    """`(v1 − v0) × (v2 − v1)` per face: direction of the CCW normal, length twice the area."""
     v0, v1, v2 = _corners(vertices, faces)
     return jnp.cross(v1 - v0, v2 - v1)
 
 
 @jax.jit
 def face_normals(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, "F 3"]:
-    """Unit normals ``normalize((v1 − v0) × (v2 − v1))`` of the triangles, ``[F, 3]``.
+    """Unit normals `normalize((v1 − v0) × (v2 − v1))` of the triangles, `[F, 3]`.
 
     Counter-clockwise faces (seen from outside) get outward normals. Zero-area faces give the
     zero vector, and the gradient stays finite (zero) there.
@@ -237,12 +238,12 @@ def face_normals(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Flo
 
 @jax.jit
 def face_areas(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, " F"]:
-    """Triangle areas ``|(v1 − v0) × (v2 − v1)| / 2``, ``[F]`` (NaN-free gradient at 0)."""
+    """Triangle areas `|(v1 − v0) × (v2 − v1)| / 2`, `[F]` (NaN-free gradient at 0)."""
     return 0.5 * safe_norm(_face_cross(vertices, faces))
 
 
 def _corner_angles(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, "F 3"]:
-    """Interior angle of every face at each of its three corners, ``[F, 3]`` radians."""
+    """Interior angle of every face at each of its three corners, `[F, 3]` radians."""
     v0, v1, v2 = _corners(vertices, faces)
     a = jnp.stack([v1 - v0, v2 - v1, v0 - v2], axis=1)  # edge leaving corner k
     b = jnp.stack([v2 - v0, v0 - v1, v1 - v2], axis=1)  # other edge leaving corner k
@@ -258,16 +259,20 @@ def vertex_normals(
     faces: Int[Array, "F 3"],
     weighting: Weighting = "uniform",
 ) -> Float[Array, "V 3"]:
-    """Unit vertex normals, ``[V, 3]``: the normalised weighted sum of adjacent face normals.
+    """Unit vertex normals, `[V, 3]`: the normalised weighted sum of adjacent face normals.
 
-    Args:
-        vertices: ``[V, 3]`` positions.
-        faces: ``[F, 3]`` CCW vertex indices.
-        weighting: ``"uniform"`` — ``Σ n_f / |Σ n_f|`` over the unit normals
-            of the faces sharing the vertex; ``"area"`` — each face weighted by its area;
-            ``"angle"`` — each face weighted by its interior angle at the vertex.
+    **Arguments:**
 
-    Vertices used by no face (or whose normals cancel) get the zero vector, NaN-free.
+    - `vertices`: `[V, 3]` positions.
+    - `faces`: `[F, 3]` CCW vertex indices.
+    - `weighting`: `"uniform"` — `Σ n_f / |Σ n_f|` over the unit normals
+        of the faces sharing the vertex; `"area"` — each face weighted by its area;
+        `"angle"` — each face weighted by its interior angle at the vertex.
+
+    **Returns:**
+
+    `[V, 3]` unit normals. Vertices used by no face (or whose normals cancel) get the zero
+    vector, NaN-free.
     """
     if weighting not in _WEIGHTINGS:
         raise ValueError(f"vertex_normals(weighting=...) must be one of {_WEIGHTINGS}; got "
@@ -290,7 +295,7 @@ def vertex_normals(
 
 
 def _concat_optional(arrays: list, fill_rows=None):
-    """Concatenate when every entry is present, else use ``fill_rows(i)`` for the missing ones
+    """Concatenate when every entry is present, else use `fill_rows(i)` for the missing ones
     (or return None when no filler is given)."""
     if all(a is not None for a in arrays):
         return jnp.concatenate(arrays, axis=0)
@@ -306,17 +311,24 @@ def merge_meshes(
 ) -> Mesh:
     """Concatenate meshes into one: vertices stacked, faces offset by the preceding vertex counts.
 
-    Optional attributes:
-        * ``colors`` are kept when every mesh has them. When only some do, the others are filled
-          with ``fill_color`` (an RGB triple) if it is given; otherwise colours are dropped, so
-          the whole merged mesh falls back to the material colour consistently.
-        * ``normals`` are kept when every mesh has them, else dropped (recompute with
-          `Mesh.with_vertex_normals`).
-        * ``uvs`` (and ``texture``) are kept only when every mesh has uvs and all meshes share
-          the same texture object (or all have none); a merged mesh cannot hold two textures.
+    **Arguments:**
 
-    Returns:
-        A `Mesh` with ``ΣV`` vertices and ``ΣF`` faces.
+    - `meshes`: the meshes, at least one.
+    - `fill_color`: `[3]` RGB for the meshes without vertex colours, or None (keyword only).
+
+    Optional attributes:
+
+    - `colors` are kept when every mesh has them. When only some do, the others are filled
+        with `fill_color` if it is given; otherwise colours are dropped, so the whole merged
+        mesh falls back to the material colour consistently.
+    - `normals` are kept when every mesh has them, else dropped (recompute with
+        `Mesh.with_vertex_normals`).
+    - `uvs` (and `texture`) are kept only when every mesh has uvs and all meshes share
+        the same texture object (or all have none); a merged mesh cannot hold two textures.
+
+    **Returns:**
+
+    A `Mesh` with `ΣV` vertices and `ΣF` faces.
     """
     meshes = list(meshes)
     if not meshes:
@@ -349,13 +361,13 @@ def merge_meshes(
 
 @jax.jit
 def transform_mesh(mesh: Mesh, matrix: Mat4Like) -> Mesh:
-    """Apply an affine 4x4 matrix ``M`` (column vectors, ``p' = M @ p``) to a mesh.
+    """Apply an affine 4x4 matrix `M` (column vectors, `p' = M @ p`) to a mesh.
 
-    Vertices: ``p' = A p + t`` with ``A = M[:3, :3]``, ``t = M[:3, 3]`` (the bottom row is
-    taken to be ``(0, 0, 0, 1)``). Normals, when present, are mapped by the inverse transpose
-    ``A^{-T}`` and renormalised. When ``det A < 0`` (a reflection) every face's winding is
-    reversed, so faces stay counter-clockwise seen from outside. ``M`` is cast to the vertex
-    dtype. Differentiable in ``M`` and in the mesh.
+    Vertices: `p' = A p + t` with `A = M[:3, :3]`, `t = M[:3, 3]` (the bottom row is
+    taken to be `(0, 0, 0, 1)`). Normals, when present, are mapped by the inverse transpose
+    `A^{-T}` and renormalised. When `det A < 0` (a reflection) every face's winding is
+    reversed, so faces stay counter-clockwise seen from outside. `M` is cast to the vertex
+    dtype. Differentiable in `M` and in the mesh.
     """
     m = jnp.asarray(matrix, dtype=mesh.vertices.dtype)
     if m.shape != (4, 4):

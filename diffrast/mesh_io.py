@@ -35,7 +35,7 @@ def _material_image(material) -> Image.Image | None:
 
 
 def _image_to_float(image: Image.Image) -> np.ndarray:
-    """PIL image → ``[H, W, 3]`` float32 RGB in [0, 1], top row first."""
+    """PIL image → `[H, W, 3]` float32 RGB in [0, 1], top row first."""
     return np.asarray(image.convert("RGB"), dtype=np.float32) / 255.0
 
 
@@ -43,7 +43,7 @@ def _geometry_arrays(geometry: trimesh.Trimesh, textures: dict) -> dict:
     """The arrays of one trimesh geometry in its own frame (NumPy, float64).
 
     Normals only when the file provided them (trimesh keeps loaded normals in its cache and
-    would otherwise compute them on access). ``textures`` caches converted images by identity
+    would otherwise compute them on access). `textures` caches converted images by identity
     so geometries that share a material share one texture array.
     """
     out = {
@@ -122,7 +122,7 @@ def _check_obj_indices(path: pathlib.Path) -> None:
 
 
 def _to_mesh(arrays: dict, dtype: DTypeLike, cast_textures: dict) -> Mesh:
-    """A `Mesh` from `_geometry_arrays` output; ``cast_textures`` maps ``id(numpy texture)`` to
+    """A `Mesh` from `_geometry_arrays` output; `cast_textures` maps `id(numpy texture)` to
     its cast array, so geometries sharing a texture keep sharing it (see `merge_meshes`)."""
 
     def cast(a):
@@ -149,28 +149,29 @@ def load_mesh(
 ) -> Mesh:
     """Read a triangle mesh with trimesh (any format it reads: OBJ, PLY, STL, OFF, GLB/GLTF, ...).
 
-    Args:
-        path: the file.
-        process: passed to trimesh; False (default) keeps the file's vertices and their order,
-            True lets trimesh merge duplicate vertices and drop degenerate faces.
-        dtype: floating dtype of the returned arrays (float32 by default).
+    **Arguments:**
 
-    Returns:
-        A `Mesh`. Polygons are triangulated by trimesh as a fan from their first corner
-        (right for convex polygons only); OBJ line and point elements (fewer than 3 indices)
-        are dropped. A scene (GLB, multi-object OBJ, ...)
-        is flattened into one mesh with each geometry's scene-graph transform applied; units
-        are untouched. ``colors``: the file's vertex colours as RGB in [0, 1] (the stored
-        values / 255, no colour-space conversion; face colours are averaged onto vertices);
-        ``uvs`` and ``texture`` (RGB in [0, 1], top row first) for textured geometry;
-        ``normals`` only when the file stores vertex normals, else None. Attributes that only
-        some geometries of a scene have are dropped (see `merge_meshes`).
+    - `path`: the file.
+    - `process`: passed to trimesh; False (default) keeps the file's vertices and their order,
+        True lets trimesh merge duplicate vertices and drop degenerate faces.
+    - `dtype`: floating dtype of the returned arrays (float32 by default).
 
-    Raises:
-        FileNotFoundError: no file at ``path``.
-        ValueError: trimesh cannot read it, it contains no triangles, a vertex (or normal,
-            colour, uv) is NaN/inf, or (OBJ) a face index is 0 or out of range; the message
-            names the file (and the line for OBJ indices).
+    **Returns:**
+
+    A `Mesh`. Polygons are triangulated by trimesh as a fan from their first corner
+    (right for convex polygons only); OBJ line and point elements (fewer than 3 indices)
+    are dropped. A scene (GLB, multi-object OBJ, ...)
+    is flattened into one mesh with each geometry's scene-graph transform applied; units
+    are untouched. `colors`: the file's vertex colours as RGB in [0, 1] (the stored
+    values / 255, no colour-space conversion; face colours are averaged onto vertices);
+    `uvs` and `texture` (RGB in [0, 1], top row first) for textured geometry;
+    `normals` only when the file stores vertex normals, else None. Attributes that only
+    some geometries of a scene have are dropped (see `merge_meshes`).
+
+    Raises `FileNotFoundError` when there is no file at `path`, and `ValueError` when trimesh
+    cannot read it, it contains no triangles, a vertex (or normal, colour, uv) is NaN/inf, or
+    (OBJ) a face index is 0 or out of range; the message names the file (and the line for OBJ
+    indices).
     """
     path = _existing_file(path, "load_mesh")
     if path.suffix.lower() == ".obj":
@@ -228,14 +229,14 @@ def _to_trimesh(mesh: Mesh, name: str) -> trimesh.Trimesh:
 
 
 def save_mesh(mesh: Mesh, path: PathLike) -> None:
-    """Write ``mesh`` to ``path`` atomically; the format comes from the suffix.
+    """Write `mesh` to `path` atomically; the format comes from the suffix.
 
     Formats: OBJ, PLY (binary), STL (binary), OFF, GLB, GLTF (buffers embedded). Vertex
     colours are written as 8-bit RGBA where the format has them (PLY, OBJ, GLB/GLTF; STL and
     OFF store geometry only). Normals are written where the format has them. A textured mesh
     (uvs + texture) is written with its texture instead of its vertex colours (one visual per
-    trimesh mesh); for OBJ the texture goes to ``<stem>.png`` and the material to
-    ``<stem>.mtl`` next to the file (each also written atomically).
+    trimesh mesh); for OBJ the texture goes to `<stem>.png` and the material to
+    `<stem>.mtl` next to the file (each also written atomically).
     """
     path = pathlib.Path(path)
     file_type = path.suffix.lower().lstrip(".")

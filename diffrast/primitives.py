@@ -2,8 +2,8 @@
 
 Every primitive is closed, wound counter-clockwise seen from outside (outward face normals),
 and returned as a `Mesh` with vertex normals filled by the lecture's uniform rule
-(`vertex_normals(..., "uniform")`). Geometry is built in float64 NumPy and cast to ``dtype``
-(float32 by default; float64 needs ``jax_enable_x64``).
+(`vertex_normals(..., "uniform")`). Geometry is built in float64 NumPy and cast to `dtype`
+(float32 by default; float64 needs `jax_enable_x64`).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ _ICOSAHEDRON_FACES = np.array(
 def _finish(
     vertices: np.ndarray, faces: np.ndarray, dtype: DTypeLike, colors: np.ndarray | None = None
 ) -> Mesh:
-    """Cast NumPy geometry ``[V, 3]``/``[F, 3]`` to a `Mesh` with uniform vertex normals."""
+    """Cast NumPy geometry `[V, 3]`/`[F, 3]` to a `Mesh` with uniform vertex normals."""
     v = jnp.asarray(vertices, dtype=dtype)
     f = jnp.asarray(faces, dtype=jnp.int32)
     c = None if colors is None else jnp.asarray(colors, dtype=dtype)
@@ -49,8 +49,8 @@ def _finish(
 def _subdivide(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split every triangle into four at its edge midpoints (shared midpoints are reused).
 
-    ``(a, b, c)`` becomes ``(a, ab, ca)``, ``(b, bc, ab)``, ``(c, ca, bc)``, ``(ab, bc, ca)``,
-    which keeps the winding. Returns the new ``[V', 3]`` vertices and ``[4F, 3]`` faces.
+    `(a, b, c)` becomes `(a, ab, ca)`, `(b, bc, ab)`, `(c, ca, bc)`, `(ab, bc, ca)`,
+    which keeps the winding. Returns the new `[V', 3]` vertices and `[4F, 3]` faces.
     """
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # [3F, 2]
     unique, inverse = np.unique(np.sort(edges, axis=1), axis=0, return_inverse=True)
@@ -70,7 +70,7 @@ def _subdivide(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
 
 
 def _unit_icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unit-sphere vertices ``[10·4^n + 2, 3]`` and CCW faces ``[20·4^n, 3]`` (float64)."""
+    """Unit-sphere vertices `[10·4^n + 2, 3]` and CCW faces `[20·4^n, 3]` (float64)."""
     if subdivisions < 0:
         raise ValueError(f"icosphere(subdivisions=...) must be >= 0; got {subdivisions}")
     vertices = _ICOSAHEDRON_VERTICES / np.linalg.norm(_ICOSAHEDRON_VERTICES, axis=1, keepdims=True)
@@ -86,15 +86,15 @@ def icosphere(
 ) -> Mesh:
     """A geodesic sphere centred at the origin: a subdivided icosahedron.
 
-    ``20·4^n`` faces and ``10·4^n + 2`` vertices for ``n = subdivisions`` (1,280 faces at
-    n = 3, 20,480 at n = 5); every vertex lies exactly on the sphere of the given ``radius``.
+    `20·4^n` faces and `10·4^n + 2` vertices for `n = subdivisions` (1,280 faces at
+    n = 3, 20,480 at n = 5); every vertex lies exactly on the sphere of the given `radius`.
     """
     vertices, faces = _unit_icosphere(subdivisions)
     return _finish(radius * vertices, faces, dtype)
 
 
 def cube(size: float = 2.0, *, dtype: DTypeLike = jnp.float32) -> Mesh:
-    """An axis-aligned cube of edge length ``size`` centred at the origin: 12 triangles.
+    """An axis-aligned cube of edge length `size` centred at the origin: 12 triangles.
 
     Each of the 6 sides has its own 4 vertices (24 vertices in all, every corner duplicated
     three times), so the uniform vertex normals equal the side's face normal and flat shading
@@ -127,9 +127,9 @@ def torus(
 ) -> Mesh:
     """A ring torus around the z axis, centred at the origin.
 
-    Vertex ``(i, j)`` is ``((R + r cos φ) cos θ, (R + r cos φ) sin θ, r sin φ)`` with
-    ``θ = 2πi / major_segments``, ``φ = 2πj / minor_segments``: ``major_segments ·
-    minor_segments`` vertices (no seam duplicates, so the mesh is watertight) and twice as
+    Vertex `(i, j)` is `((R + r cos φ) cos θ, (R + r cos φ) sin θ, r sin φ)` with
+    `θ = 2πi / major_segments`, `φ = 2πj / minor_segments`: `major_segments ·
+    minor_segments` vertices (no seam duplicates, so the mesh is watertight) and twice as
     many faces.
     """
     if not 0 < minor_radius < major_radius:
@@ -160,7 +160,7 @@ def torus(
 
 
 def _bump(directions: np.ndarray, centre, width: float) -> np.ndarray:
-    """Smooth bump on the unit sphere: ``exp(−(1 − d·c) / width)``, 1 at ``c``."""
+    """Smooth bump on the unit sphere: `exp(−(1 − d·c) / width)`, 1 at `c`."""
     c = np.asarray(centre, dtype=np.float64)
     return np.exp(-(1.0 - directions @ (c / np.linalg.norm(c))) / width)
 
@@ -171,10 +171,10 @@ def default_object(*, dtype: DTypeLike = jnp.float32) -> Mesh:
     A level-3 icosphere is deformed by smooth, orientation-preserving, injective maps, so it
     stays closed, consistently wound and CCW-outward, and does not fold onto itself:
 
-    1. radial bumps ``r(d) = 1 + Σ a_k exp(−(1 − d·c_k)/w_k)`` at four unrelated directions
+    1. radial bumps `r(d) = 1 + Σ a_k exp(−(1 − d·c_k)/w_k)` at four unrelated directions
        (a big lobe, a nose, a dent, a small knob) — the surface stays star-shaped;
-    2. an anisotropic scale ``(1.0, 0.78, 0.6)``, so the three principal moments differ;
-    3. a twist about z (angle ``0.5·z``) and a bend ``x += 0.3·z²``.
+    2. an anisotropic scale `(1.0, 0.78, 0.6)`, so the three principal moments differ;
+    3. a twist about z (angle `0.5·z`) and a bend `x += 0.3·z²`.
 
     The result is centred on its volume centroid and scaled so that its farthest vertex is at
     distance 0.95 (it fits in the unit ball). It has no rotational or mirror symmetry.

@@ -48,17 +48,24 @@ class Triangles(eqx.Module):
     concatenation, whose derivative is two slices — an interleaving repeat differentiates
     into a reduction over an axis of 2, which XLA:CPU runs very slowly.)
 
-    **Fields:** `x`, `y` window coordinates, `z` NDC depth, `w` clip w (1 for orthographic),
-    each a 3-tuple of Float[T]; `weights[k][i]` (Float[T]) is the
-    barycentric weight of original face vertex `i` in sub-triangle vertex `k`, `area2`
-    Float[T] twice the signed window area (> 0 for counter-clockwise = front-facing),
-    `valid` Bool[T] (its orientation test is exact in hard mode, see `setup_triangles`).
-    The discrete coverage data of the hard z-buffer
-    (no gradient, `diffrast._exact`): `xq`, `yq` 3-tuples of Int[T], the vertices snapped to
-    1/256 px, and `code` Int[T], which packs the orientation used by the fill rule (`code & 3`
-    is `sign + 1`: exact from the snapped vertices when all three are inside the guard band;
-    0 + 1 for a triangle that snaps to zero area, or to back-facing when culling) and, in bit
-    `2 + i`, whether edge `i` (from vertex `i+1` to `i+2`) is decided exactly.
+    **Fields:**
+
+    - `x`, `y`: window coordinates, each a 3-tuple (one per vertex `k`) of `[T]` floats.
+    - `z`: NDC depth, a 3-tuple of `[T]`.
+    - `w`: clip w (1 for orthographic), a 3-tuple of `[T]`.
+    - `weights`: `weights[k][i]` (`[T]`) is the barycentric weight of original face vertex
+        `i` in sub-triangle vertex `k`.
+    - `area2`: `[T]` twice the signed window area (> 0 for counter-clockwise = front-facing).
+    - `valid`: `[T]` bool (its orientation test is exact in hard mode, see
+        `setup_triangles`).
+
+    The discrete coverage data of the hard z-buffer (no gradient, `diffrast._exact`):
+
+    - `xq`, `yq`: 3-tuples of `[T]` ints, the vertices snapped to 1/256 px.
+    - `code`: `[T]` int, which packs the orientation used by the fill rule (`code & 3` is
+        `sign + 1`: exact from the snapped vertices when all three are inside the guard band;
+        0 + 1 for a triangle that snaps to zero area, or to back-facing when culling) and, in
+        bit `2 + i`, whether edge `i` (from vertex `i+1` to `i+2`) is decided exactly.
     """
 
     x: TriRows3
@@ -263,12 +270,19 @@ def covers(tris: Triangles, tri: Int[Array, " N"], row: Int[Array, " N"], col: I
            height: int, exact: bool = True) -> tuple[Bool[Array, " N"], tuple]:
     """Whether triangle `tri` covers the centre of image pixel `(row, col)`: the top-left rule.
 
-    **Arguments:** `tris` the window-space triangles, `tri` one triangle index per pair,
-    `row`, `col` the image pixel of each pair, `height` the image height, `exact` (static)
-    decide on the snapped vertices (the hard z-buffer) or on the float ones (soft mode).
+    **Arguments:**
 
-    **Returns:** `(covered, edges)`: `covered` Bool[N], and `edges` the floating-point
-    `edge_functions` at the pixel centres (for depth and barycentrics).
+    - `tris`: the window-space triangles `[T]`.
+    - `tri`: `[N]` one triangle index per pair.
+    - `row`, `col`: `[N]` the image pixel of each pair.
+    - `height`: the image height.
+    - `exact`: (static) decide on the snapped vertices (the hard z-buffer) or on the float
+        ones (soft mode).
+
+    **Returns:**
+
+    `(covered, edges)`: `covered` `[N]` bool, and `edges` the floating-point
+    `edge_functions` at the pixel centres, a 3-tuple of `[N]` (for depth and barycentrics).
 
     With `exact`, the decision is made on the snapped vertices in integer arithmetic
     (`diffrast._exact`): the same on every machine, so hard coverage is watertight. Soft

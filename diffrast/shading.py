@@ -64,8 +64,8 @@ def check_values(
 ) -> ArrayOrSequence:
     """Return `x` after rejecting a concrete value that is not finite or breaks a bound.
 
-    `name` is the argument as the user wrote it, e.g. ``"Material(shininess=...)"``; the error
-    is ``ValueError("Material(shininess=...) must be > 0; got -1.0")``. The rules are the scene
+    `name` is the argument as the user wrote it, e.g. `"Material(shininess=...)"`; the error
+    is `ValueError("Material(shininess=...) must be > 0; got -1.0")`. The rules are the scene
     file's (`diffrast.scene_file`). Traced values (under jit/grad/vmap) are not checked.
     """
     value = _concrete(x)
@@ -90,9 +90,12 @@ def check_values(
 class Material(eqx.Module):
     """Phong material. Coefficients are array leaves (differentiable, never static).
 
-    **Fields:** `color` Float[3] (C_obj when the mesh has no vertex colours or texture),
-    `ka`, `kd`, `ks` ambient/diffuse/specular coefficients, `shininess` the exponent ns > 0,
-    `specular` (static) `"blinn"` (half vector H) or `"phong"` (reflection vector R).
+    **Fields:**
+
+    - `color`: `[3]` C_obj, where the mesh has no vertex colours or texture.
+    - `ka`, `kd`, `ks`: `[]` ambient/diffuse/specular coefficients.
+    - `shininess`: `[]` the exponent ns > 0.
+    - `specular`: (static) `"blinn"` (half vector H) or `"phong"` (reflection vector R).
 
     Concrete values are checked like the scene file's `[material]` (finite, colour in [0, 1],
     ka/kd/ks ≥ 0, shininess > 0; `ValueError` naming the argument); traced values are not.

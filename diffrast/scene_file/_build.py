@@ -1,4 +1,4 @@
-"""Scene-file values into diffrast objects: ``build_scene(spec) -> (Scene, RenderSettings)``."""
+"""Scene-file values into diffrast objects: `build_scene(spec) -> (Scene, RenderSettings)`."""
 
 from __future__ import annotations
 
@@ -48,9 +48,9 @@ def _build_mesh(spec: MeshSpec, dtype):
 
 
 def build_camera(c: CameraSpec, *, dtype=None):
-    """The camera of a ``[camera]`` table: a `diffrast.PerspectiveCamera` or
+    """The camera of a `[camera]` table: a `diffrast.PerspectiveCamera` or
     `diffrast.OrthographicCamera`, whose eye, target, up and lens are array leaves (so a fit
-    can free them); every float is ``dtype`` (default float32)."""
+    can free them); every float is `dtype` (default float32)."""
     dtype = jnp.float32 if dtype is None else dtype
 
     def arr(x):
@@ -66,10 +66,10 @@ def build_camera(c: CameraSpec, *, dtype=None):
 
 
 def build_scene(spec: SceneSpec, *, dtype=None):
-    """Turn a :class:`SceneSpec` into ``(diffrast.Scene, diffrast.RenderSettings)``.
+    """Turn a `SceneSpec` into `(diffrast.Scene, diffrast.RenderSettings)`.
 
-    Every float array is ``dtype`` (default float32, the project's default). A mesh file that
-    cannot be read raises :class:`SceneFileError` for ``mesh.path``.
+    Every float array is `dtype` (default float32, the project's default). A mesh file that
+    cannot be read raises `SceneFileError` for `mesh.path`.
     """
     dtype = jnp.float32 if dtype is None else dtype
 

@@ -1,4 +1,4 @@
-"""Scene-file validation: a scene dict (as ``tomllib`` returns it) into a ``SceneSpec``, with
+"""Scene-file validation: a scene dict (as `tomllib` returns it) into a `SceneSpec`, with
 errors that name the full key; reading a scene file; size and setting overrides."""
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from ._schema import (
 # --------------------------------------------------------------------------------------------
 
 def _describe(value: Any) -> str:
-    """The TOML type of ``value``, for error messages."""
+    """The TOML type of `value`, for error messages."""
     if isinstance(value, bool):
         return f"a boolean ({'true' if value else 'false'})"
     if isinstance(value, int):
@@ -360,10 +360,10 @@ def _parse_render(data: Any) -> RenderSpec:
 
 
 def parse_scene(data: Mapping[str, Any], base_dir: str | os.PathLike = ".") -> SceneSpec:
-    """Validate a scene dict (as ``tomllib`` returns it) into a :class:`SceneSpec`.
+    """Validate a scene dict (as `tomllib` returns it) into a `SceneSpec`.
 
-    ``mesh.path`` is resolved against ``base_dir`` (the scene file's folder) and must exist.
-    Raises :class:`SceneFileError` naming the full key on any problem.
+    `mesh.path` is resolved against `base_dir` (the scene file's folder) and must exist.
+    Raises `SceneFileError` naming the full key on any problem.
     """
     top = _Table(data, "")
     top.check_keys(TOP_LEVEL_KEYS, what="top-level table or key")
@@ -381,8 +381,8 @@ def parse_scene(data: Mapping[str, Any], base_dir: str | os.PathLike = ".") -> S
 
 
 def load_scene_file(path: str | os.PathLike) -> SceneSpec:
-    """Read and validate a scene TOML file. Errors are :class:`SceneFileError` with
-    ``source`` set to the file."""
+    """Read and validate a scene TOML file. Errors are `SceneFileError` with
+    `source` set to the file."""
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -408,7 +408,7 @@ def load_scene_file(path: str | os.PathLike) -> SceneSpec:
 # --------------------------------------------------------------------------------------------
 
 def parse_size(text: str) -> tuple[int, int]:
-    """``"640x480"`` -> ``(640, 480)``; raises ``ValueError`` with a one-line message."""
+    """`"640x480"` -> `(640, 480)`; raises `ValueError` with a one-line message."""
     parts = text.lower().split("x")
     if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
         raise ValueError(f"expected WIDTHxHEIGHT (e.g. 640x480), got {text!r}")
@@ -427,8 +427,8 @@ def with_overrides(
     mode: str | None = None,
     shading: str | None = None,
 ) -> SceneSpec:
-    """A copy of ``spec`` with the given camera size / render settings replaced (validated
-    like the scene file; ``None`` keeps the value)."""
+    """A copy of `spec` with the given camera size / render settings replaced (validated
+    like the scene file; `None` keeps the value)."""
     d = spec.to_dict()
     for table, key, value in (
         ("camera", "width", width), ("camera", "height", height),

@@ -23,8 +23,8 @@ Vec3 = tuple[float, float, float]
 class SceneFileError(ValueError):
     """An invalid scene file or scene dict.
 
-    ``key`` is the full key at fault (``"light[1].position"``; ``""`` for the file as a whole),
-    ``source`` the scene file when known. ``str(error)`` is one line: ``[source: ]key: problem``.
+    `key` is the full key at fault (`"light[1].position"`; `""` for the file as a whole),
+    `source` the scene file when known. `str(error)` is one line: `[source: ]key: problem`.
     """
 
     def __init__(self, key: str, problem: str, source: str | os.PathLike | None = None):
@@ -46,8 +46,8 @@ def _drop_none(d: dict[str, Any]) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class MeshSpec:
-    """``[mesh]``. Exactly one of ``path`` (absolute, normalised) and ``builtin`` is set;
-    ``subdivisions`` is set only for the icosphere."""
+    """`[mesh]`. Exactly one of `path` (absolute, normalised) and `builtin` is set;
+    `subdivisions` is set only for the icosphere."""
 
     path: str | None = None
     builtin: str | None = None
@@ -60,7 +60,7 @@ class MeshSpec:
 
 @dataclass(frozen=True)
 class TransformSpec:
-    """``[transform]``: model matrix T(translation)·R(axis, degrees)·S(scale)."""
+    """`[transform]`: model matrix T(translation)·R(axis, degrees)·S(scale)."""
 
     scale: Vec3 = (1.0, 1.0, 1.0)
     rotation: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 0.0)
@@ -72,7 +72,7 @@ class TransformSpec:
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """``[camera]``. ``fov_y`` is set only for perspective, ``ortho_height`` only for
+    """`[camera]`. `fov_y` is set only for perspective, `ortho_height` only for
     orthographic projection."""
 
     eye: Vec3 = (0.0, 0.0, 3.0)
@@ -92,8 +92,8 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class LightSpec:
-    """One ``[[light]]``. ``position`` and ``attenuation`` are set only for point lights,
-    ``direction`` only for directional lights."""
+    """One `[[light]]`. `position` and `attenuation` are set only for point lights,
+    `direction` only for directional lights."""
 
     type: str
     color: Vec3 = (1.0, 1.0, 1.0)
@@ -108,7 +108,7 @@ class LightSpec:
 
 @dataclass(frozen=True)
 class MaterialSpec:
-    """``[material]`` (Phong reflection model)."""
+    """`[material]` (Phong reflection model)."""
 
     color: Vec3 = (0.7, 0.5, 0.3)
     ka: float = 0.1
@@ -123,7 +123,7 @@ class MaterialSpec:
 
 @dataclass(frozen=True)
 class RenderSpec:
-    """``[render]``: the render settings."""
+    """`[render]`: the render settings."""
 
     mode: str = "hard"
     shading: str = "phong"
@@ -152,8 +152,8 @@ DEFAULT_LIGHTS: tuple[LightSpec, ...] = (
 class SceneSpec:
     """A validated scene file: plain values only (str, int, float, bool, tuples, None).
 
-    ``to_dict()`` gives the JSON-able form (lists instead of tuples, keys that do not apply
-    left out); ``parse_scene(spec.to_dict(), base_dir) == spec``.
+    `to_dict()` gives the JSON-able form (lists instead of tuples, keys that do not apply
+    left out); `parse_scene(spec.to_dict(), base_dir) == spec`.
     """
 
     mesh: MeshSpec

@@ -1,4 +1,4 @@
-"""Writing scene files: a ``SceneSpec`` as TOML text (through tomli-w), written atomically."""
+"""Writing scene files: a `SceneSpec` as TOML text (through tomli-w), written atomically."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ _HEADER = "# diffrast scene file (see diffrast/scene_file/__init__.py for the sc
 
 
 def _check_writable(value: Any, key: str) -> None:
-    """Raise `SceneFileError` naming ``key`` for a value TOML cannot hold exactly."""
+    """Raise `SceneFileError` naming `key` for a value TOML cannot hold exactly."""
     if isinstance(value, bool | int | str):
         return
     if isinstance(value, float):
@@ -33,7 +33,7 @@ def _check_writable(value: Any, key: str) -> None:
 
 
 def scene_to_toml(spec: SceneSpec, relative_to: str | os.PathLike | None = None) -> str:
-    """The TOML text of ``spec``. With ``relative_to`` (a folder), ``mesh.path`` is written
+    """The TOML text of `spec`. With `relative_to` (a folder), `mesh.path` is written
     relative to it, so the file can move together with its mesh."""
     d = spec.to_dict()
     if "path" in d["mesh"] and relative_to is not None:
@@ -54,8 +54,8 @@ def dump_scene_file(
 ) -> SceneSpec:
     """Validate and write a scene as TOML, atomically (`diffrast.io.atomic_path`).
 
-    A dict is validated first, with a relative ``mesh.path`` taken relative to the destination
-    file's folder. ``mesh.path`` is written relative to that folder, or to ``relative_to``
+    A dict is validated first, with a relative `mesh.path` taken relative to the destination
+    file's folder. `mesh.path` is written relative to that folder, or to `relative_to`
     (the folder the file will be moved to, when it is written into a staging folder first).
     Returns the spec written.
     """
