@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._numerics import clamp, ramp, safe_divide
-from .raster import TriRow, TriRows3, Triangles, both_slots, edge_functions, gather_corners
+from .raster import Triangles, TriRow, TriRows3, both_slots, edge_functions, gather_corners
 
 # `corners[c][k]`: channel `c` at sub-triangle corner `k`, a `[T]` row (`corner_values`).
 Corners = tuple[TriRows3, ...]
@@ -139,7 +139,9 @@ def per_triangle(values: Float[Array, "F C"]) -> PerTriangle:
     return tuple(both_slots(values[:, c]) for c in range(values.shape[-1]))
 
 
-def interpolate(corners: tuple, frags: Fragments, stacked: bool = False) -> tuple:
+def interpolate(
+    corners: Corners, frags: Fragments, stacked: bool = False
+) -> tuple[Float[Array, " N"], ...]:
     """Interpolate corner values (from `corner_values`) at the fragments, perspective-correct.
 
     Returns one Float[N] row per channel. `stacked` passes the rows through one stacked array,
@@ -155,6 +157,6 @@ def interpolate(corners: tuple, frags: Fragments, stacked: bool = False) -> tupl
     return tuple(jnp.stack(out)) if stacked else tuple(out)
 
 
-def gather_triangle(values: tuple, frags: Fragments) -> tuple:
+def gather_triangle(values: PerTriangle, frags: Fragments) -> tuple[Float[Array, " N"], ...]:
     """Per-triangle values (from `per_triangle`) at the fragments: one Float[N] per channel."""
     return tuple(v[frags.tri] for v in values)

@@ -28,7 +28,7 @@ import functools
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float, Int, Shaped
 
 from . import _exact
 from .clip import clip_near_rows
@@ -37,6 +37,8 @@ from .clip import clip_near_rows
 TriRow = Float[Array, " T"]
 TriRows3 = tuple[TriRow, TriRow, TriRow]
 IntRows3 = tuple[Int[Array, " T"], Int[Array, " T"], Int[Array, " T"]]
+# The same per (pixel, triangle) pair: `N` pairs.
+PairRows3 = tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]]
 
 
 class Triangles(eqx.Module):
@@ -248,12 +250,16 @@ def pixel_centres(row: Int[Array, " N"], col: Int[Array, " N"], height: int, dty
     return col.astype(dtype) + 0.5, (height - row).astype(dtype) - 0.5
 
 
-def gather_corners(a: tuple, tri: Int[Array, " N"]) -> tuple:
+def gather_corners(
+    a: TriRows3 | IntRows3, tri: Int[Array, " N"]
+) -> tuple[Shaped[Array, " N"], Shaped[Array, " N"], Shaped[Array, " N"]]:
     """`(a[0][tri], a[1][tri], a[2][tri])`: one corner quantity of the triangles `tri`."""
     return a[0][tri], a[1][tri], a[2][tri]
 
 
-def edge_functions(x: tuple, y: tuple, px: Float[Array, " N"], py: Float[Array, " N"]) -> tuple:
+def edge_functions(
+    x: PairRows3, y: PairRows3, px: Float[Array, " N"], py: Float[Array, " N"]
+) -> PairRows3:
     """`E_i(p)`: twice the signed area of `(v_{i+1}, v_{i+2}, p)`; `Σ E_i = area2`.
 
     `x`, `y` are the vertices' window coordinates as 3-tuples of `[N]` arrays (one triangle

@@ -23,7 +23,7 @@ Shapes: images are `[H, W, C]` (top row first, like every image in diffrast), ma
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 __all__ = [
     "ROBUST_KINDS",
@@ -147,7 +147,7 @@ def robust_rho(r: Array, kind: str = "l2", scale=0.1) -> Array:
     return 0.5 * scale * scale * jnp.log1p((r / scale) ** 2)
 
 
-def _root_weight(r: Array, kind: str, scale) -> Array:
+def _root_weight(r: Float[ArrayLike, "*shape"], kind: str, scale) -> Float[Array, "*shape"]:
     """`w(r) = sqrt(2ρ(r))/|r|`, a smooth function with `w(0) = 1` (double where)."""
     if kind == "huber":
         a = jnp.abs(r)
@@ -161,7 +161,9 @@ def _root_weight(r: Array, kind: str, scale) -> Array:
     return jnp.sqrt(ratio)
 
 
-def robust_residuals(r: Array, kind: str = "l2", scale=0.1) -> Array:
+def robust_residuals(
+    r: Float[ArrayLike, "*shape"], kind: str = "l2", scale=0.1
+) -> Float[ArrayLike, "*shape"]:
     """Reweighted residuals `r̃ = r·sqrt(2ρ(r))/|r|`, so `½ Σ r̃² = Σ ρ(r)` (for least squares)."""
     _check_kind(kind, "robust_residuals")
     if kind == "l2":

@@ -34,7 +34,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 import diffrast as dr
 
@@ -335,7 +335,7 @@ class Objective(eqx.Module):
         return m
 
 
-def residual_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux]:
+def residual_fn(y: Float[ArrayLike, " n"], objective: Objective) -> tuple[Array, Aux]:
     """The residual vector `[m]` at `y` and `Aux` (see the module docstring)."""
     _TRACES["residual_fn"] += 1
     cfg = objective.loss

@@ -29,7 +29,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from . import lie
 
@@ -89,7 +89,7 @@ class Additive(_Elementwise):
         del name  # any value is allowed
         self.base = _as_float(base)
 
-    def __call__(self, u: Float[Array, " n"]) -> Array:
+    def __call__(self, u: Float[ArrayLike, " n"]) -> Array:
         return self.base + u.reshape(self.base.shape)
 
     def inverse(self, value) -> Float[Array, " n"]:
@@ -106,7 +106,7 @@ class LogScale(_Elementwise):
                              f"{jnp.ravel(base).tolist()}")
         self.base = base
 
-    def __call__(self, u: Float[Array, " n"]) -> Array:
+    def __call__(self, u: Float[ArrayLike, " n"]) -> Array:
         return self.base * jnp.exp(u.reshape(self.base.shape))
 
     def inverse(self, value) -> Float[Array, " n"]:
@@ -134,7 +134,7 @@ class Logit(_Elementwise):
         self.base = base
         self.base_logit = jnp.log(base) - jnp.log1p(-base)
 
-    def __call__(self, u: Float[Array, " n"]) -> Array:
+    def __call__(self, u: Float[ArrayLike, " n"]) -> Array:
         return jax.nn.sigmoid(self.base_logit + u.reshape(self.base.shape))
 
     def inverse(self, value) -> Float[Array, " n"]:
@@ -186,7 +186,7 @@ class Rigid(eqx.Module):
             return jnp.concatenate([z, u])
         return u
 
-    def __call__(self, u: Float[Array, " n"]) -> Float[Array, "4 4"]:
+    def __call__(self, u: Float[ArrayLike, " n"]) -> Float[Array, "4 4"]:
         P = self.base @ lie.se3_exp(self._twist(u.astype(self.base.dtype)))
         return P.at[:3, :3].multiply(self.scale[None, :])
 

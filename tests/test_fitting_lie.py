@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
+from helpers import unchecked
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
@@ -103,6 +104,7 @@ def test_float32_follows_input_dtype():
     assert M.dtype == jnp.float32
 
 
+@unchecked()  # ill-typed input on purpose
 def test_shape_errors_name_the_argument():
     with pytest.raises(ValueError, match="delta"):
         lie.se3_exp(jnp.zeros(5))

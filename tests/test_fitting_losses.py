@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import unchecked
 from jax.test_util import check_grads
 
 from fitting import losses
@@ -19,9 +20,9 @@ def test_rgb_residuals_with_mask():
     np.testing.assert_allclose(r[1:3, 2:5], (a - b)[1:3, 2:5])
     assert float(jnp.abs(r).sum() - jnp.abs(r[1:3, 2:5]).sum()) == 0
     assert losses.rgb_residuals(a, b).shape == (5 * 7 * 3,)
-    with pytest.raises(ValueError, match="mask"):
+    with pytest.raises(ValueError, match="mask"), unchecked():
         losses.rgb_residuals(a, b, jnp.ones((7, 5)))
-    with pytest.raises(ValueError, match="same shape"):
+    with pytest.raises(ValueError, match="same shape"), unchecked():
         losses.rgb_residuals(a, b[:4])
 
 

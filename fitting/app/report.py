@@ -71,7 +71,7 @@ def comparison(targets, initials, fitteds, *, min_height: int = 128) -> np.ndarr
     return np.concatenate([np.asarray(header), body], axis=0)
 
 
-def _nice_step(span: float, target_ticks: int = 6) -> int:
+def _nice_step(span: float | int, target_ticks: int = 6) -> int:
     raw = max(span / target_ticks, 1.0)
     mag = 10 ** math.floor(math.log10(raw))
     for m in (1, 2, 5, 10):
