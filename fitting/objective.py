@@ -368,7 +368,7 @@ def residual_fn(y: Float[ArrayLike, " n"], objective: Objective) -> tuple[Array,
 
 
 @eqx.filter_custom_jvp
-def lsq_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux]:
+def lsq_fn(y: Float[ArrayLike, " n"], objective: Objective) -> tuple[Array, Aux]:
     """`residual_fn` for the least-squares solvers: same values, but its JVP computes the
     whole Jacobian `J` (`[m n]`, forward mode) from the primal alone and returns `J @ ẏ`.
 
@@ -395,7 +395,7 @@ def _lsq_fn_jvp(primals, tangents):
     return (r, aux), (t_r, jax.tree_util.tree_map(lambda _: None, aux))
 
 
-def scalar_fn(y: Float[Array, " n"], objective: Objective) -> tuple[Array, Aux]:
+def scalar_fn(y: Float[ArrayLike, " n"], objective: Objective) -> tuple[Array, Aux]:
     """`½‖r‖²` at `y` (the minimisers' objective) and the same `Aux` as `residual_fn`."""
     r, aux = residual_fn(y, objective)
     return aux.loss, aux

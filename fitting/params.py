@@ -35,7 +35,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 import diffrast as dr
 
@@ -227,7 +227,7 @@ class Params(eqx.Module):
         """The initial guess: `zeros([n])` (every free leaf at its initial value)."""
         return jnp.zeros((self.size,), self.dtype)
 
-    def split(self, y: Float[Array, " n"]) -> tuple:
+    def split(self, y: Float[ArrayLike, " n"]) -> tuple:
         """`y` cut into one slice per free leaf."""
         y = jnp.asarray(y)
         if y.shape != (self.size,):
@@ -238,11 +238,11 @@ class Params(eqx.Module):
             offset += r.size
         return tuple(out)
 
-    def values(self, y: Float[Array, " n"]) -> dict[str, Array]:
+    def values(self, y: Float[ArrayLike, " n"]) -> dict[str, Array]:
         """`{label: user value}` at `y` (a pose: its 4x4 matrix)."""
         return {n: r(u) for n, r, u in zip(self.names, self.reparams, self.split(y))}
 
-    def inverse(self, values: Mapping[str, Array]) -> Float[Array, " n"]:
+    def inverse(self, values: Mapping[str, ArrayLike]) -> Float[Array, " n"]:
         """The `y` whose `values(y)` are `values` (labels missing from it stay at 0)."""
         unknown = set(values) - set(self.names)
         if unknown:
@@ -286,7 +286,7 @@ class Params(eqx.Module):
                 offset += k
         return tuple(out)
 
-    def user_vector(self, y: Float[Array, " n"]) -> Array:
+    def user_vector(self, y: Float[ArrayLike, " n"]) -> Array:
         """The free values in user units, flat (a pose: translation and rotation vector in
         degrees). Its Jacobian carries standard errors from `y` to user units."""
         vals = self.values(y)
@@ -294,16 +294,16 @@ class Params(eqx.Module):
                                 for n, r in zip(self.names, self.reparams)])
 
     # ------------------------------------------------------------------ binding
-    def tree_at(self, y: Float[Array, " n"]):
+    def tree_at(self, y: Float[ArrayLike, " n"]):
         """The scene tree with the free leaves of `y` (before `build`)."""
         vals = tuple(self.values(y).values())
         return eqx.tree_at(lambda t: tuple(_get(t, p) for p in self.paths), self.tree, vals)
 
-    def scene_at(self, y: Float[Array, " n"]) -> dr.Scene:
+    def scene_at(self, y: Float[ArrayLike, " n"]) -> dr.Scene:
         """The `diffrast.Scene` with the free leaves of `y` (differentiable in `y`)."""
         return self.build(self.tree_at(y))
 
-    def bind(self, y: Float[Array, " n"]) -> tuple:
+    def bind(self, y: Float[ArrayLike, " n"]) -> tuple:
         """One `diffrast.Scene` per target: `scene_at(y)` seen by that target's camera."""
         scene = self.scene_at(y)
         return tuple(scene if c is None else eqx.tree_at(lambda s: s.camera, scene, c)

@@ -178,7 +178,7 @@ class Rigid(eqx.Module):
     def size(self) -> int:
         return 6 if self.mode == "full" else 3
 
-    def _twist(self, u: Array) -> Array:
+    def _twist(self, u: Float[ArrayLike, " k"]) -> Float[ArrayLike, "6"]:
         z = jnp.zeros((3,), u.dtype)
         if self.mode == "rotation":
             return jnp.concatenate([u, z])

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import unchecked
 from scipy.spatial.transform import Rotation
 
 import diffrast as dr
@@ -224,7 +225,7 @@ def test_selection_errors(scene):
         ft.Params.create(scene, [ft.Free(lambda s: s.model), ft.Free(lambda s: s.model)])
     with pytest.raises(ValueError, match="nothing is free"):
         ft.Params.create(scene, [])
-    with pytest.raises(TypeError, match="fitting.Free"):
+    with pytest.raises(TypeError, match="fitting.Free"), unchecked():
         ft.Params.create(scene, ["model"])
     with pytest.raises(ValueError, match="material.kd"):
         big = dataclasses.replace(scene, material=dataclasses.replace(scene.material, kd=1.5))
