@@ -19,23 +19,32 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._numerics import clamp, ramp, safe_divide
-from .raster import Triangles, both_slots, edge_functions, gather_corners
+from .raster import Triangles, TriRow, TriRows3, both_slots, edge_functions, gather_corners
+
+# `corners[c][k]`: channel `c` at sub-triangle corner `k`, a `[T]` row (`corner_values`).
+Corners = tuple[TriRows3, ...]
+# `rows[c]`: channel `c` per sub-triangle, a `[T]` row (`per_triangle`).
+PerTriangle = tuple[TriRow, ...]
 
 
 class Fragments(eqx.Module):
     """Per-pair geometry for `N` (pixel, triangle) pairs.
 
-    **Fields:** `tri` Int[N] sub-triangle index, `face` Int[N] its mesh face,
-    `bary` 3-tuple of Float[N]: perspective-correct barycentrics over the sub-triangle's
-    corners (clamped onto the triangle for pixels outside it), `z_ndc` Float[N] NDC depth
-    (None unless asked for), `inside` Bool[N] pixel centre inside the triangle,
-    `signed_dist2` Float[N] `+d²` inside, `−d²` outside, `d` the distance in pixels from the
-    pixel centre to the triangle's boundary (None unless asked for).
+    **Fields:**
+
+    - `tri`: `[N]` int, the sub-triangle index.
+    - `face`: `[N]` int, its mesh face.
+    - `bary`: 3-tuple of `[N]` floats, the perspective-correct barycentrics over the
+        sub-triangle's corners (clamped onto the triangle for pixels outside it).
+    - `z_ndc`: `[N]` NDC depth (None unless asked for).
+    - `inside`: `[N]` bool, pixel centre inside the triangle.
+    - `signed_dist2`: `[N]`, `+d²` inside, `−d²` outside, `d` the distance in pixels from the
+        pixel centre to the triangle's boundary (None unless asked for).
     """
 
     tri: Int[Array, " N"]
     face: Int[Array, " N"]
-    bary: tuple
+    bary: tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]]
     z_ndc: Float[Array, " N"] | None
     inside: Bool[Array, " N"]
     signed_dist2: Float[Array, " N"] | None
@@ -105,7 +114,7 @@ def make_fragments(
 
 
 def corner_values(tris: Triangles, faces: Int[Array, "F 3"], values: Float[Array, "V C"]
-                  ) -> tuple:
+                  ) -> Corners:
     """Per-vertex `values` at each sub-triangle's corners (differentiable).
 
     Returns `corners[c][k]`: channel `c` at corner `k`, a Float[T] row (nested tuples, so that
@@ -114,7 +123,7 @@ def corner_values(tris: Triangles, faces: Int[Array, "F 3"], values: Float[Array
     return face_corner_values(tris, values[faces])
 
 
-def face_corner_values(tris: Triangles, corners: Float[Array, "F 3 C"]) -> tuple:
+def face_corner_values(tris: Triangles, corners: Float[Array, "F 3 C"]) -> Corners:
     """Per-face-corner values (`[F, 3, C]`) mapped to the sub-triangles' corners."""
     wts = tris.weights  # [k][i]
     out = []
@@ -125,12 +134,14 @@ def face_corner_values(tris: Triangles, corners: Float[Array, "F 3 C"]) -> tuple
     return tuple(out)
 
 
-def per_triangle(values: Float[Array, "F C"]) -> tuple:
+def per_triangle(values: Float[Array, "F C"]) -> PerTriangle:
     """Per-face values copied to both sub-triangles of each face: a tuple of `C` Float[T]."""
     return tuple(both_slots(values[:, c]) for c in range(values.shape[-1]))
 
 
-def interpolate(corners: tuple, frags: Fragments, stacked: bool = False) -> tuple:
+def interpolate(
+    corners: Corners, frags: Fragments, stacked: bool = False
+) -> tuple[Float[Array, " N"], ...]:
     """Interpolate corner values (from `corner_values`) at the fragments, perspective-correct.
 
     Returns one Float[N] row per channel. `stacked` passes the rows through one stacked array,
@@ -146,6 +157,6 @@ def interpolate(corners: tuple, frags: Fragments, stacked: bool = False) -> tupl
     return tuple(jnp.stack(out)) if stacked else tuple(out)
 
 
-def gather_triangle(values: tuple, frags: Fragments) -> tuple:
+def gather_triangle(values: PerTriangle, frags: Fragments) -> tuple[Float[Array, " N"], ...]:
     """Per-triangle values (from `per_triangle`) at the fragments: one Float[N] per channel."""
     return tuple(v[frags.tri] for v in values)

@@ -28,10 +28,17 @@ import functools
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float, Int, Shaped
 
 from . import _exact
 from .clip import clip_near_rows
+
+# Structure-of-arrays rows: one value per sub-triangle (`T = 2F`), per vertex `k` in a 3-tuple.
+TriRow = Float[Array, " T"]
+TriRows3 = tuple[TriRow, TriRow, TriRow]
+IntRows3 = tuple[Int[Array, " T"], Int[Array, " T"], Int[Array, " T"]]
+# The same per (pixel, triangle) pair: `N` pairs.
+PairRows3 = tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]]
 
 
 class Triangles(eqx.Module):
@@ -43,28 +50,35 @@ class Triangles(eqx.Module):
     concatenation, whose derivative is two slices — an interleaving repeat differentiates
     into a reduction over an axis of 2, which XLA:CPU runs very slowly.)
 
-    **Fields:** `x`, `y` window coordinates, `z` NDC depth, `w` clip w (1 for orthographic),
-    each a 3-tuple of Float[T]; `weights[k][i]` (Float[T]) is the
-    barycentric weight of original face vertex `i` in sub-triangle vertex `k`, `area2`
-    Float[T] twice the signed window area (> 0 for counter-clockwise = front-facing),
-    `valid` Bool[T] (its orientation test is exact in hard mode, see `setup_triangles`).
-    The discrete coverage data of the hard z-buffer
-    (no gradient, `diffrast._exact`): `xq`, `yq` 3-tuples of Int[T], the vertices snapped to
-    1/256 px, and `code` Int[T], which packs the orientation used by the fill rule (`code & 3`
-    is `sign + 1`: exact from the snapped vertices when all three are inside the guard band;
-    0 + 1 for a triangle that snaps to zero area, or to back-facing when culling) and, in bit
-    `2 + i`, whether edge `i` (from vertex `i+1` to `i+2`) is decided exactly.
+    **Fields:**
+
+    - `x`, `y`: window coordinates, each a 3-tuple (one per vertex `k`) of `[T]` floats.
+    - `z`: NDC depth, a 3-tuple of `[T]`.
+    - `w`: clip w (1 for orthographic), a 3-tuple of `[T]`.
+    - `weights`: `weights[k][i]` (`[T]`) is the barycentric weight of original face vertex
+        `i` in sub-triangle vertex `k`.
+    - `area2`: `[T]` twice the signed window area (> 0 for counter-clockwise = front-facing).
+    - `valid`: `[T]` bool (its orientation test is exact in hard mode, see
+        `setup_triangles`).
+
+    The discrete coverage data of the hard z-buffer (no gradient, `diffrast._exact`):
+
+    - `xq`, `yq`: 3-tuples of `[T]` ints, the vertices snapped to 1/256 px.
+    - `code`: `[T]` int, which packs the orientation used by the fill rule (`code & 3` is
+        `sign + 1`: exact from the snapped vertices when all three are inside the guard band;
+        0 + 1 for a triangle that snaps to zero area, or to back-facing when culling) and, in
+        bit `2 + i`, whether edge `i` (from vertex `i+1` to `i+2`) is decided exactly.
     """
 
-    x: tuple
-    y: tuple
-    z: tuple
-    w: tuple
-    weights: tuple
+    x: TriRows3
+    y: TriRows3
+    z: TriRows3
+    w: TriRows3
+    weights: tuple[TriRows3, TriRows3, TriRows3]
     area2: Float[Array, " T"]
     valid: Bool[Array, " T"]
-    xq: tuple
-    yq: tuple
+    xq: IntRows3
+    yq: IntRows3
     code: Int[Array, " T"]
 
     @property
@@ -236,12 +250,16 @@ def pixel_centres(row: Int[Array, " N"], col: Int[Array, " N"], height: int, dty
     return col.astype(dtype) + 0.5, (height - row).astype(dtype) - 0.5
 
 
-def gather_corners(a: tuple, tri: Int[Array, " N"]) -> tuple:
+def gather_corners(
+    a: TriRows3 | IntRows3, tri: Int[Array, " N"]
+) -> tuple[Shaped[Array, " N"], Shaped[Array, " N"], Shaped[Array, " N"]]:
     """`(a[0][tri], a[1][tri], a[2][tri])`: one corner quantity of the triangles `tri`."""
     return a[0][tri], a[1][tri], a[2][tri]
 
 
-def edge_functions(x: tuple, y: tuple, px: Float[Array, " N"], py: Float[Array, " N"]) -> tuple:
+def edge_functions(
+    x: PairRows3, y: PairRows3, px: Float[Array, " N"], py: Float[Array, " N"]
+) -> PairRows3:
     """`E_i(p)`: twice the signed area of `(v_{i+1}, v_{i+2}, p)`; `Σ E_i = area2`.
 
     `x`, `y` are the vertices' window coordinates as 3-tuples of `[N]` arrays (one triangle
@@ -258,12 +276,19 @@ def covers(tris: Triangles, tri: Int[Array, " N"], row: Int[Array, " N"], col: I
            height: int, exact: bool = True) -> tuple[Bool[Array, " N"], tuple]:
     """Whether triangle `tri` covers the centre of image pixel `(row, col)`: the top-left rule.
 
-    **Arguments:** `tris` the window-space triangles, `tri` one triangle index per pair,
-    `row`, `col` the image pixel of each pair, `height` the image height, `exact` (static)
-    decide on the snapped vertices (the hard z-buffer) or on the float ones (soft mode).
+    **Arguments:**
 
-    **Returns:** `(covered, edges)`: `covered` Bool[N], and `edges` the floating-point
-    `edge_functions` at the pixel centres (for depth and barycentrics).
+    - `tris`: the window-space triangles `[T]`.
+    - `tri`: `[N]` one triangle index per pair.
+    - `row`, `col`: `[N]` the image pixel of each pair.
+    - `height`: the image height.
+    - `exact`: (static) decide on the snapped vertices (the hard z-buffer) or on the float
+        ones (soft mode).
+
+    **Returns:**
+
+    `(covered, edges)`: `covered` `[N]` bool, and `edges` the floating-point
+    `edge_functions` at the pixel centres, a 3-tuple of `[N]` (for depth and barycentrics).
 
     With `exact`, the decision is made on the snapped vertices in integer arithmetic
     (`diffrast._exact`): the same on every machine, so hard coverage is watertight. Soft

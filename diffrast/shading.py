@@ -36,6 +36,7 @@ from jaxtyping import Array, Float
 from . import _vec as V
 from ._args import _concrete
 from ._numerics import as_float, clamp, floored_reciprocal, ramp, safe_normalize, safe_pow
+from ._typing import ArrayOrSequence
 
 SPECULAR_MODELS = ("blinn", "phong")
 
@@ -58,11 +59,13 @@ def _fmt(value: np.ndarray):
     return value.tolist() if value.ndim else float(value)
 
 
-def check_values(x: Array, name: str, *, gt=None, ge=None, le=None, nonzero=False) -> Array:
+def check_values(
+    x: ArrayOrSequence, name: str, *, gt=None, ge=None, le=None, nonzero=False
+) -> ArrayOrSequence:
     """Return `x` after rejecting a concrete value that is not finite or breaks a bound.
 
-    `name` is the argument as the user wrote it, e.g. ``"Material(shininess=...)"``; the error
-    is ``ValueError("Material(shininess=...) must be > 0; got -1.0")``. The rules are the scene
+    `name` is the argument as the user wrote it, e.g. `"Material(shininess=...)"`; the error
+    is `ValueError("Material(shininess=...) must be > 0; got -1.0")`. The rules are the scene
     file's (`diffrast.scene_file`). Traced values (under jit/grad/vmap) are not checked.
     """
     value = _concrete(x)
@@ -87,9 +90,12 @@ def check_values(x: Array, name: str, *, gt=None, ge=None, le=None, nonzero=Fals
 class Material(eqx.Module):
     """Phong material. Coefficients are array leaves (differentiable, never static).
 
-    **Fields:** `color` Float[3] (C_obj when the mesh has no vertex colours or texture),
-    `ka`, `kd`, `ks` ambient/diffuse/specular coefficients, `shininess` the exponent ns > 0,
-    `specular` (static) `"blinn"` (half vector H) or `"phong"` (reflection vector R).
+    **Fields:**
+
+    - `color`: `[3]` C_obj, where the mesh has no vertex colours or texture.
+    - `ka`, `kd`, `ks`: `[]` ambient/diffuse/specular coefficients.
+    - `shininess`: `[]` the exponent ns > 0.
+    - `specular`: (static) `"blinn"` (half vector H) or `"phong"` (reflection vector R).
 
     Concrete values are checked like the scene file's `[material]` (finite, colour in [0, 1],
     ka/kd/ks ≥ 0, shininess > 0; `ValueError` naming the argument); traced values are not.
@@ -175,7 +181,10 @@ class DirectionalLight(eqx.Module):
 Light = AmbientLight | PointLight | DirectionalLight
 
 
-def check_lights(lights) -> tuple:
+Light = AmbientLight | PointLight | DirectionalLight
+
+
+def check_lights(lights) -> tuple[Light, ...]:
     """Validate a sequence of lights and return it as a tuple."""
     lights = tuple(lights)
     for i, light in enumerate(lights):
@@ -241,7 +250,9 @@ def illuminate_vec(points: V.Vec3, normals: V.Vec3, eye: Float[Array, "3"], c_ob
     return tuple(clamp(ci, 0, 1) for ci in color)
 
 
-def sample_texture(texture: Float[Array, "Ht Wt 3"], uv: Float[Array, "N 2"]) -> Float[Array, "N 3"]:
+def sample_texture(
+    texture: Float[Array, "Ht Wt 3"], uv: Float[Array, "N 2"]
+) -> Float[Array, "N 3"]:
     """Bilinear texture lookup with OpenGL conventions and GL_REPEAT wrapping.
 
     `uv = (0, 0)` is the bottom-left corner of the texture, `(1, 1)` the top-right; the
