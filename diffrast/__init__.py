@@ -2,17 +2,19 @@
 
 The data flow, one module per stage (read them in this order):
 
-    scene        Scene, Mesh, Camera, lights, Material      render.py, mesh.py, camera.py, shading.py
-    transforms   model → world → eye → clip (4x4, p' = M @ p) transforms.py, matrix_stack.py,
-                                                             scene_graph.py
-    clipping     near plane in clip space (≤ 2 triangles)    clip.py
-    setup        window-space triangles, pixel boxes, slots  raster.py
-    visibility   z-buffer winners / soft candidates (no grad) visibility.py
-    fragments    barycentrics, depth, edge distance (grad)   fragments.py
-    shading      flat / Gouraud / Phong, Blinn or Phong spec surface.py, shading.py
-    blend        hard z-buffer or SoftRas aggregation        blend.py
-    image        RenderOutput (rgb, alpha, depth, normal)    render.py
-    loss, solver                                             the `fitting` package
+    scene        Scene, Mesh, cameras, lights, Material    render.py, mesh.py, camera.py,
+                                                           shading.py, io.py, mesh_io.py
+    transforms   model → world → eye → clip (p' = M @ p)   transforms.py, rotations.py,
+                                                           projections.py, matrix_stack.py,
+                                                           scene_graph.py
+    clipping     near plane in clip space (≤ 2 triangles)  clip.py, triangles.py
+    setup        pixel boxes, fragment slots               raster.py, capacity.py
+    visibility   z-buffer winners / soft candidates        visibility.py, coverage.py
+    fragments    barycentrics, depth, edge distance (grad) fragments.py
+    shading      flat / Gouraud / Phong, Blinn or Phong    surface.py, shading.py
+    blend        hard z-buffer or SoftRas aggregation      blend.py
+    image        RenderOutput (rgb, alpha, depth, normal)  render.py
+    loss, solver                                           the `fitting` package (above this one)
 
 Conventions (docs/DESIGN.md): right-handed world, column vectors, camera looks down −z, NDC in
 [−1, 1], glViewport with pixel centres at +0.5, images returned top row first.

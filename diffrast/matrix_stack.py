@@ -4,7 +4,7 @@
 the old one unchanged, so it can be passed through `jit`/`grad`/`vmap` like any pytree (its
 depth is part of the pytree structure, i.e. static). As in OpenGL, the modifiers
 post-multiply the top matrix, `top ← top @ M`: the transform issued *last* acts on the
-vertices *first*. The lecture's bike example reads
+vertices *first*. The bicycle example reads
 
     stack = MatrixStack.create().translate(d)          # Td
     wheel = stack.push().translate(c).rotate(z, a).translate(-c).top   # Td·T(c)·R·T(−c)

@@ -1,7 +1,7 @@
 """Procedural meshes: icosphere, cube, torus and the asymmetric demo object.
 
 Every primitive is closed, wound counter-clockwise seen from outside (outward face normals),
-and returned as a `Mesh` with vertex normals filled by the lecture's uniform rule
+and returned as a `Mesh` with vertex normals filled by the uniform rule
 (`vertex_normals(..., "uniform")`). Geometry is built in float64 NumPy and cast to `dtype`
 (float32 by default; float64 needs `jax_enable_x64`).
 """

@@ -1,4 +1,4 @@
-"""A scene graph of transform nodes, and the lecture's bicycle example.
+"""A scene graph of transform nodes, and a bicycle built with it.
 
 A `Node` carries a local `NodeTransform`, an optional mesh (in the node's own coordinates)
 and child nodes. A node's world matrix is its parent's world matrix times its local matrix,
@@ -39,7 +39,7 @@ class NodeTransform(eqx.Module):
     `matrix() = T(translation) · T(pivot) · R(rotation) · S(scale) · T(−pivot)`, where
     `rotation` is a rotation vector (axis · angle in radians, see
     `transforms.rotation_from_rotvec`). The pivot stays fixed under the rotation and scale,
-    which is how the lecture turns a wheel about its own centre: `T(+c) · R · T(−c)`.
+    which turns a wheel about its own centre: `T(+c) · R · T(−c)`.
 
     All four fields are `[3]` arrays of one floating dtype (that of the array arguments, else
     the default float); `scale` may be given as a scalar.
@@ -177,7 +177,7 @@ def flatten(root: Node, parent: Mat4Like | None = None) -> Mesh:
 
 
 # --------------------------------------------------------------------------------------------
-# The lecture's bicycle
+# The bicycle
 # --------------------------------------------------------------------------------------------
 
 
@@ -251,7 +251,7 @@ def bicycle(
     wheel_mesh=None,
     frame_mesh=None,
 ) -> Node:
-    """The lecture's scene-graph bike: the frame and two wheels under one translated root.
+    """The scene-graph bike: the frame and two wheels under one translated root.
 
     Bike coordinates: ground at `y = 0`, riding along +x, wheels in the xy plane with the
     axle along z. The rear wheel's centre is `c1 = (−wheel_base/2, wheel_radius, 0)`, the
@@ -262,7 +262,7 @@ def bicycle(
         ├ "wheel2" rotation (0, 0, wheel_angle) about pivot c2  → Td·T(+c2)·R_z(angle)·T(−c2)
         └ "frame"  identity                                     → Td
 
-    which is the lecture's push/translate/rotate/translate/render/pop sequence. A positive
+    which is the matrix-stack sequence push/translate/rotate/translate/render/pop. A positive
     angle turns the wheels counter-clockwise seen from +z (rolling towards −x).
     `wheel_angle` and `frame_position` may be traced (differentiable); the geometry sizes are
     Python floats. `wheel_mesh` (a wheel centred at the origin, axle along z; default a torus

@@ -1,4 +1,4 @@
-"""How light leaves a surface point: materials, lights and the lecture's illumination model.
+"""How light leaves a surface point: materials, lights and the Phong illumination model.
 
 With `C_obj` the material (or vertex / texture) colour and unit vectors N (normal),
 L (towards the light) and E (towards the eye), every light's RGB intensity `I = color·intensity`:
@@ -13,7 +13,7 @@ L (towards the light) and E (towards the eye), every light's RGB intensity `I = 
 Point lights: `L = (P_light − P)/|P_light − P|`, `att = 1/(c + l·d + q·d²)` (default
 `(1, 0, 0)`: no attenuation). Directional lights: `direction` is the unit vector from the
 surface towards the light, `att = 1`. Ambient lights add `ka·I_a`. Any number of each; the
-specular term is not modulated by the object colour (the lecture's "colour of the light source").
+specular term is not modulated by the object colour (it takes the colour of the light source).
 All values are linear RGB; every vector is normalised NaN-safely (a light exactly on the
 surface contributes nothing instead of NaN).
 
@@ -202,7 +202,7 @@ def illuminate(
     material: Material,
     lights,
 ) -> Float[Array, "N 3"]:
-    """The lecture's illumination model at world-space `points` (see the module docstring).
+    """The illumination model `C` above at world-space `points` (see the module docstring).
 
     `normals` need not be unit length (they are normalised here); `eye` is the world-space
     centre of projection. Returns clamped linear RGB, shape `[N, 3]`.

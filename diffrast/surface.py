@@ -1,10 +1,10 @@
 """The shading stage: per-vertex / per-face inputs and the colour of any fragment.
 
-Three shading methods, as in the lecture:
+Three shading methods:
 
 * **flat** — lit once per face, at its centroid, with the face normal (from CCW winding);
   `C_obj` is the mean of the face's vertex colours (or the texture at the centroid's UV).
-* **gouraud** — lit at the vertices with the vertex normals (the lecture's normalised sum of
+* **gouraud** — lit at the vertices with the vertex normals (the normalised sum of
   face normals unless the mesh carries normals); the clamped colours are interpolated
   (perspective-correct); with a texture, `C_obj` is sampled at the vertex UVs.
 * **phong** — position, normal and `C_obj` interpolated, the normal renormalised, lit per pixel.
