@@ -31,6 +31,12 @@ def fit_benchmarks(log=print, size: int = 128, steps: int | None = None) -> dict
     return _fit_with_package(fitting, size, steps, log)
 
 
+def _failure(exc: Exception, what: str, log) -> dict:
+    log(f"  {what} failed: {exc!r}"[:300])
+    return {"error": f"{type(exc).__name__}: {exc}"[:2000],
+            "traceback": traceback.format_exc()[-3000:]}
+
+
 def _target(dr, ft, scene, settings):
     out = dr.render(scene, settings)
     return ft.Target(out.rgb, mask=out.alpha)
@@ -92,10 +98,8 @@ def _fit_with_package(ft, size: int, steps: int, log) -> dict:
             "capacity": result.objective.settings.capacity}
         log(f"  pose fit (fitting): {wall:.2f} s incl. compile, {warm:.2f} s warm, "
             f"{result.steps} steps, error {deg:.2g}° / {dist:.2g}")
-    except Exception as exc:  # noqa: BLE001
-        res["pose"] = {"error": f"{type(exc).__name__}: {exc}"[:2000],
-                       "traceback": traceback.format_exc()[-3000:]}
-        log(f"  pose fit failed: {exc!r}"[:300])
+    except Exception as exc:  # noqa: BLE001 - recorded, the other fit still runs
+        res["pose"] = _failure(exc, "pose fit", log)
 
     # --- light + material: point-light position + ka, kd, ks, shininess, hard --------------
     try:
@@ -127,8 +131,6 @@ def _fit_with_package(ft, size: int, steps: int, log) -> dict:
             "converged": bool(max(errs.values()) < 1e-3)}
         log(f"  light+material fit (fitting): {wall:.2f} s incl. compile, {warm:.2f} s warm, "
             f"{result.steps} steps")
-    except Exception as exc:  # noqa: BLE001
-        res["light_material"] = {"error": f"{type(exc).__name__}: {exc}"[:2000],
-                                 "traceback": traceback.format_exc()[-3000:]}
-        log(f"  light+material fit failed: {exc!r}"[:300])
+    except Exception as exc:  # noqa: BLE001 - recorded
+        res["light_material"] = _failure(exc, "light+material fit", log)
     return res

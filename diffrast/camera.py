@@ -232,7 +232,24 @@ def _look_at_fields(camera, eye, target, up, lens_name: str, lens, near, far, wi
     tf.look_at(camera.eye, camera.target, camera.up)  # validates eye != target, up ∦ view
 
 
-class PerspectiveCamera(AbstractCamera):
+class _LookAtCamera(AbstractCamera):
+    """The fields and the view of the two look-at cameras (a camera at `eye` looking at
+    `target`, `up` towards the image's +y; `view = look_at(eye, target, up)`)."""
+
+    eye: Float[Array, "3"]
+    target: Float[Array, "3"]
+    up: Float[Array, "3"]
+    near: Float[Array, ""]
+    far: Float[Array, ""]
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    @property
+    def view(self) -> Float[Array, "4 4"]:
+        return tf.look_at(self.eye, self.target, self.up)
+
+
+class PerspectiveCamera(_LookAtCamera):
     """A look-at perspective camera (gluLookAt + gluPerspective) kept as its parameters.
 
     **Arguments:**
@@ -246,14 +263,7 @@ class PerspectiveCamera(AbstractCamera):
     `view` and `projection` are computed from these array leaves, so each one can be fitted.
     """
 
-    eye: Float[Array, "3"]
-    target: Float[Array, "3"]
-    up: Float[Array, "3"]
     fov_y: Float[Array, ""]
-    near: Float[Array, ""]
-    far: Float[Array, ""]
-    width: int = eqx.field(static=True)
-    height: int = eqx.field(static=True)
 
     def __init__(self, eye, target, up=(0.0, 1.0, 0.0), *, fov_y=45.0, near=0.1, far=100.0,
                  width: int = 256, height: int = 256):
@@ -261,16 +271,12 @@ class PerspectiveCamera(AbstractCamera):
         _look_at_fields(self, eye, target, up, "fov_y", fov_y, near, far, width, height)
 
     @property
-    def view(self) -> Float[Array, "4 4"]:
-        return tf.look_at(self.eye, self.target, self.up)
-
-    @property
     def projection(self) -> Float[Array, "4 4"]:
         fov = self.fov_y * (math.pi / 180)
         return tf.perspective(fov, self.width / self.height, self.near, self.far)
 
 
-class OrthographicCamera(AbstractCamera):
+class OrthographicCamera(_LookAtCamera):
     """A look-at orthographic camera (glOrtho) whose image height spans `height_world` world
     units, kept as its parameters.
 
@@ -282,23 +288,12 @@ class OrthographicCamera(AbstractCamera):
     - `width`, `height`: the image size in pixels (static).
     """
 
-    eye: Float[Array, "3"]
-    target: Float[Array, "3"]
-    up: Float[Array, "3"]
     height_world: Float[Array, ""]
-    near: Float[Array, ""]
-    far: Float[Array, ""]
-    width: int = eqx.field(static=True)
-    height: int = eqx.field(static=True)
 
     def __init__(self, eye, target, up=(0.0, 1.0, 0.0), *, height_world=2.0, near=0.1,
                  far=100.0, width: int = 256, height: int = 256):
         _look_at_fields(self, eye, target, up, "height_world", height_world, near, far, width,
                         height)
-
-    @property
-    def view(self) -> Float[Array, "4 4"]:
-        return tf.look_at(self.eye, self.target, self.up)
 
     @property
     def projection(self) -> Float[Array, "4 4"]:
