@@ -42,6 +42,10 @@ The material is a dict `{"color": [3], "ka", "kd", "ks", "shininess", "specular"
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import sys
+
 import numpy as np
 
 from numpy_reference import (
@@ -239,7 +243,7 @@ def _context():
     return _GL["ctx"]
 
 
-def gl_available() -> bool:
+def _gl_available_here() -> bool:
     """True when a headless OpenGL 3.3 context can be created (tried once, cached)."""
     try:
         _context()
@@ -248,7 +252,7 @@ def gl_available() -> bool:
         return False
 
 
-def gl_renderer_name() -> str:
+def _gl_renderer_name_here() -> str:
     """GL_RENDERER of the context (e.g. 'llvmpipe (LLVM 15.0.6, 256 bits)')."""
     return str(_context().info.get("GL_RENDERER", "?"))
 
@@ -307,7 +311,7 @@ def _set_lighting(prog, eye, mat, lights, two_sided):
     _set(prog, "u_dir_I", _vec3_array_bytes(di))
 
 
-def render_gl(*, vertices, faces, normals=None, colors=None, model=None, view, projection,
+def _render_gl_here(*, vertices, faces, normals=None, colors=None, model=None, view, projection,
               width, height, lights, material, shading="phong", cull_backfaces=True,
               background=(0.0, 0.0, 0.0)):
     """Render one mesh with OpenGL (see the module docstring for the exact image formation).
@@ -391,3 +395,67 @@ def render_gl(*, vertices, faces, normals=None, colors=None, model=None, view, p
 def render_gl_image8(**kwargs) -> np.ndarray:
     """`render_gl(...)["rgb"]` as round(255·C) uint8 [H, W, 3]."""
     return to_image8(render_gl(**kwargs)["rgb"])
+
+
+# ------------------------------------------------------------------ process isolation
+# Mesa's llvmpipe and XLA both carry an LLVM; in one process, an XLA compilation after GL has
+# been initialised has been seen to segfault (a pytest worker crashed in test_fuzz_finite).
+# Under pytest every GL call therefore runs in one helper process (spawned, no JAX in it);
+# elsewhere (benchmarks/llvmpipe.py times GL in-process) the calls run here.
+_ISOLATE = "pytest" in sys.modules and not os.environ.get("DIFFRAST_GL_SERVER")
+_SERVER: dict = {}
+_HERE = {"render_gl": lambda **kw: _render_gl_here(**kw),
+         "gl_available": lambda: _gl_available_here(),
+         "gl_renderer_name": lambda: _gl_renderer_name_here()}
+
+
+def _serve(conn) -> None:
+    """The helper process: answer `(name, kwargs)` requests until `None`."""
+    os.environ["DIFFRAST_GL_SERVER"] = "1"
+    while True:
+        request = conn.recv()
+        if request is None:
+            return
+        name, kwargs = request
+        try:
+            conn.send(("ok", _HERE[name](**kwargs)))
+        except Exception as exc:  # noqa: BLE001 - re-raised in the caller
+            conn.send(("error", RuntimeError(f"{type(exc).__name__}: {exc}")))
+
+
+def _call(name: str, **kwargs):
+    if not _ISOLATE:
+        return _HERE[name](**kwargs)
+    if "conn" not in _SERVER:
+        ctx = multiprocessing.get_context("spawn")
+        here, there = ctx.Pipe()
+        env = os.environ.get("DIFFRAST_GL_SERVER")
+        os.environ["DIFFRAST_GL_SERVER"] = "1"  # inherited by the child: no recursion
+        try:
+            proc = ctx.Process(target=_serve, args=(there,), daemon=True)
+            proc.start()
+        finally:
+            if env is None:
+                os.environ.pop("DIFFRAST_GL_SERVER", None)
+        _SERVER.update(conn=here, proc=proc)
+    _SERVER["conn"].send((name, kwargs))
+    status, value = _SERVER["conn"].recv()
+    if status == "error":
+        raise value
+    return value
+
+
+def gl_available() -> bool:
+    """True when a headless OpenGL 3.3 context can be created (tried once, cached)."""
+    return _call("gl_available")
+
+
+def gl_renderer_name() -> str:
+    """GL_RENDERER of the context (e.g. 'llvmpipe (LLVM 15.0.6, 256 bits)')."""
+    return _call("gl_renderer_name")
+
+
+def render_gl(**kwargs) -> dict:
+    """`_render_gl_here` (see there for the arguments and the result), in the GL helper
+    process under pytest."""
+    return _call("render_gl", **kwargs)

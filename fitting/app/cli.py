@@ -30,7 +30,7 @@ import sys
 import time
 import tomllib
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
