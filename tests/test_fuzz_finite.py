@@ -10,9 +10,17 @@ and by π. For each, the image, its reverse-mode gradient (with respect to the v
 light position, material and pose) and a forward-mode derivative must all be finite, in hard
 and in soft mode. `DIFFRAST_FUZZ_EXAMPLES` sets the number of examples (default 300 per
 mode in CI; `-m slow` with 10,000 is recorded in benchmarks/RESULTS.md).
+
+The whole module runs in a fresh Python process (`test_fuzz_and_long_fuzz_in_a_fresh_process`
+starts `pytest -n 0` on it with `DIFFRAST_FUZZ_CHILD=1`): inside a long-lived test worker that
+had compiled hundreds of other programs, XLA's compilation of the hard-mode program crashed
+twice (SIGSEGV, then SIGABRT, in `backend_compile_and_load`), while the same tests pass in a
+process of their own. In the parent the tests below are skipped with that reason.
 """
 
 import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +31,10 @@ from hypothesis import strategies as st
 
 import diffrast as dr
 from diffrast import transforms as tf
+
+CHILD = os.environ.get("DIFFRAST_FUZZ_CHILD") == "1"
+in_child = pytest.mark.skipif(
+    not CHILD, reason="run in a fresh process by test_fuzz_and_long_fuzz_in_a_fresh_process")
 
 V, F, SIZE = 6, 4, 16
 CAPACITY = 2 * F * SIZE * SIZE  # every box of every sub-triangle fits: never overflows
@@ -157,6 +169,7 @@ _FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, databas
                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
+@in_child
 @pytest.mark.parametrize("mode,shading", [("hard", "gouraud"), ("soft", "phong")])
 def test_values_and_gradients_are_finite(mode, shading):
     @_FUZZ
@@ -167,6 +180,7 @@ def test_values_and_gradients_are_finite(mode, shading):
     run()
 
 
+@in_child
 @pytest.mark.parametrize("case", SINGULAR)
 @pytest.mark.parametrize("mode,shading", [("hard", "gouraud"), ("soft", "phong"),
                                           ("hard", "flat")])
@@ -181,6 +195,7 @@ def test_every_singular_case_is_finite(case, mode, shading):
     run()
 
 
+@in_child
 @pytest.mark.slow
 @pytest.mark.skipif(not os.environ.get("DIFFRAST_FUZZ_LONG"),
                     reason="the 10,000-example run: set DIFFRAST_FUZZ_LONG=1")
@@ -192,3 +207,14 @@ def test_values_and_gradients_are_finite_long(mode, shading):
         _check(mode, shading, example)
 
     run()
+
+
+@pytest.mark.skipif(CHILD, reason="this is the fresh process")
+def test_fuzz_and_long_fuzz_in_a_fresh_process():
+    env = dict(os.environ, DIFFRAST_FUZZ_CHILD="1")
+    env.pop("PYTEST_XDIST_WORKER", None)
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p",
+                           "no:cacheprovider", __file__], capture_output=True, text=True,
+                          env=env, timeout=3600, cwd=os.path.dirname(os.path.dirname(__file__)))
+    assert proc.returncode == 0, proc.stdout[-6000:] + proc.stderr[-3000:]
+    print(proc.stdout.strip().splitlines()[-1])
