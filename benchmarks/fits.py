@@ -42,6 +42,41 @@ def _target(dr, ft, scene, settings):
     return ft.Target(out.rgb, mask=out.alpha)
 
 
+def pose_problem(size: int) -> dict:
+    """The pose fit's inputs: the default scene at `size`² in soft mode, its render as the
+    target, the model matrix perturbed by `FIT_POSE_DEGREES` and `FIT_POSE_SHIFT`."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    import diffrast as dr
+    import fitting as ft
+    from diffrast import scene_file as sf
+    from fitting.app.scenes import scene_from_spec
+
+    spec = sf.with_overrides(sf.default_scene(), width=size, height=size, mode="soft")
+    spec = dataclasses.replace(spec, render=dataclasses.replace(
+        spec.render, sigma=FIT_SOFT[0], gamma=FIT_SOFT[1]))
+    scene, settings = scene_from_spec(spec)
+    pose_true = np.asarray(scene.model)
+    pose_init = ft.synthetic.perturb_pose(pose_true, FIT_POSE_DEGREES, shift=FIT_POSE_SHIFT)
+    initial = dataclasses.replace(scene, model=jnp.asarray(pose_init, scene.model.dtype))
+    return {"initial": initial, "targets": [_target(dr, ft, scene, settings)],
+            "settings": settings, "pose_true": pose_true, "pose_init": pose_init}
+
+
+def run_pose_fit(problem: dict, steps: int = FIT_MAX_STEPS):
+    """`(result, rotation error °, translation error)` of the pose fit of `problem`."""
+    import fitting as ft
+
+    result = ft.fit(problem["initial"], problem["targets"], ft.Free(lambda s: s.model, ft.Rigid),
+                    ft.make_solver("lm"), settings=problem["settings"], steps=steps,
+                    loss=ft.LossConfig(pyramid_levels=3), patience=4, uncertainty=False,
+                    progress=False, frame_every=0)
+    deg, dist = ft.synthetic.pose_error(np.asarray(result.scene.model), problem["pose_true"])
+    return result, deg, dist
+
+
 def _fit_with_package(ft, size: int, steps: int, log) -> dict:
     import dataclasses
 
@@ -63,23 +98,17 @@ def _fit_with_package(ft, size: int, steps: int, log) -> dict:
     try:
         t_start = time.perf_counter()
         traces0 = ft.trace_count()
-        spec = sf.with_overrides(sf.default_scene(), width=size, height=size, mode="soft")
-        spec = dataclasses.replace(spec, render=dataclasses.replace(
-            spec.render, sigma=FIT_SOFT[0], gamma=FIT_SOFT[1]))
-        scene, settings = scene_from_spec(spec)
-        pose_true = np.asarray(scene.model)
-        pose_init = ft.synthetic.perturb_pose(pose_true, FIT_POSE_DEGREES, shift=FIT_POSE_SHIFT)
-        initial = dataclasses.replace(scene, model=jnp.asarray(pose_init, scene.model.dtype))
-        targets = [_target(dr, ft, scene, settings)]
-        free = ft.Free(lambda s: s.model, ft.Rigid)
-        loss = ft.LossConfig(pyramid_levels=3)
+        problem = pose_problem(size)
         setup_s = time.perf_counter() - t_start
-        result, fit_s = run_fit(initial, targets, free, settings, loss=loss, patience=4)
+        t_fit = time.perf_counter()
+        result, deg, dist = run_pose_fit(problem, steps)
+        fit_s = time.perf_counter() - t_fit
         wall = time.perf_counter() - t_start
         traces1 = ft.trace_count()
-        result2, warm = run_fit(initial, targets, free, settings, loss=loss, patience=4)
-        deg, dist = ft.synthetic.pose_error(np.asarray(result.scene.model), pose_true)
-        deg0, dist0 = ft.synthetic.pose_error(pose_init, pose_true)
+        t_warm = time.perf_counter()
+        result2, _, _ = run_pose_fit(problem, steps)
+        warm = time.perf_counter() - t_warm
+        deg0, dist0 = ft.synthetic.pose_error(problem["pose_init"], problem["pose_true"])
         res["pose"] = {
             "what": f"fitting.fit(LM) of Free(model, Rigid) (6-DoF on SE(3)), "
                     f"default scene at {size}², soft σ={FIT_SOFT[0]:g} γ={FIT_SOFT[1]:g}, "

@@ -14,6 +14,7 @@ The data flow, one module per stage (read them in this order):
     shading      flat / Gouraud / Phong, Blinn or Phong    surface.py, shading.py
     blend        hard z-buffer or SoftRas aggregation      blend.py
     image        RenderOutput (rgb, alpha, depth, normal)  render.py
+    (checks      traced values: raise, or NaN when cached  checks.py)
     loss, solver                                           the `fitting` package (above this one)
 
 Conventions (docs/DESIGN.md): right-handed world, column vectors, camera looks down −z, NDC in
@@ -28,7 +29,9 @@ from .camera import OpenCVCamera as OpenCVCamera
 from .camera import OrthographicCamera as OrthographicCamera
 from .camera import PerspectiveCamera as PerspectiveCamera
 from .camera import project as project
+from .checks import traced_checks as traced_checks
 from .clip import clip_near as clip_near
+from .compile_cache import enable_compile_cache as enable_compile_cache
 from .fragments import Fragments as Fragments
 from .fragments import interpolate as interpolate
 from .io import atomic_path as atomic_path
@@ -73,9 +76,9 @@ __all__ = [
     "AbstractCamera", "AmbientLight", "Camera", "DirectionalLight", "Fragments", "Material",
     "MatrixStack", "Mesh", "Node", "NodeTransform", "OpenCVCamera", "OrthographicCamera",
     "PerspectiveCamera", "PointLight", "RenderOutput", "RenderSettings", "Scene",
-    "atomic_path", "bicycle", "clip_near", "cube", "default_object", "face_areas",
+    "atomic_path", "bicycle", "clip_near", "cube", "default_object", "enable_compile_cache", "face_areas",
     "face_normals", "flatten", "icosphere", "illuminate", "interpolate", "interrupt",
     "load_image", "load_image_levels", "load_mesh", "merge_meshes", "plan_capacity", "project",
     "render", "sample_texture", "save_gif", "save_image", "save_mesh", "to_uint8", "torus",
-    "transform_mesh", "transforms", "vertex_normals", "world_matrices",
+    "traced_checks", "transform_mesh", "transforms", "vertex_normals", "world_matrices",
 ]

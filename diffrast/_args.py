@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import functools
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
+
+from .checks import check
 
 
 def _float_dtype(*xs) -> jnp.dtype:
@@ -64,7 +65,8 @@ def _validate(out: Array, fn: str, *checks: tuple) -> Array:
 
     `pred` is written for NumPy and jnp alike. Concrete args are tested in NumPy and the first
     failing check raises `ValueError("fn: message")`; if any arg is traced, all checks are
-    combined into a single run-time `eqx.error_if` (one scalar test per call).
+    combined into a single run-time `checks.check` (one scalar test per call: `eqx.error_if`, or
+    NaN outputs inside `traced_checks("nan")`).
     """
     values = [[_concrete(a) for a in args] for _, _, *args in checks]
     if all(v is not None for vals in values for v in vals):
@@ -74,7 +76,7 @@ def _validate(out: Array, fn: str, *checks: tuple) -> Array:
         return out
     bad = functools.reduce(jnp.logical_or, [pred(*args) for _, pred, *args in checks])
     messages = "; ".join(message for message, *_ in checks)
-    return eqx.error_if(out, bad, f"{fn}: invalid arguments ({messages})")
+    return check(out, bad, f"{fn}: invalid arguments ({messages})")
 
 
 def _require_nonzero(v: Array, name: str, fn: str) -> None:

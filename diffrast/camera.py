@@ -377,6 +377,15 @@ class OpenCVCamera(AbstractCamera):
         return -(R.T @ t)
 
 
+def check_camera(camera: AbstractCamera) -> None:
+    """Validate a camera with concrete values on the host: computing its `view` and
+    `projection` runs the matrix builders' checks in NumPy (eye ≠ target, 0 < fov < 180°,
+    0 < near < far, …) and raises `ValueError` naming the bad parameter. `render` calls it
+    before it runs its program with NaN checks (`diffrast.checks`), so a camera edited with
+    `eqx.tree_at` (which skips `__init__`) still gets a clear error."""
+    camera.view, camera.projection  # noqa: B018 (evaluated for their checks)
+
+
 def project(camera: AbstractCamera, points: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
     """World points → window coordinates `(x_w, y_w, z_w)`: origin bottom-left, depth in [0, 1].
 

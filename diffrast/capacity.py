@@ -16,6 +16,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._args import is_traced
+from .camera import check_camera
+from .checks import traced_checks
 from .coverage import SoftCoverage
 from .raster import pixel_bounds
 from .triangles import window_triangles
@@ -44,11 +46,15 @@ def radius_px(scene: Scene, settings: RenderSettings) -> Float[Array, ""]:
 
 @eqx.filter_jit
 def _fragments_needed(scene: Scene, settings: RenderSettings) -> Float[Array, ""]:
-    """Fragment slots the scene asks for (sum of the pixel-box sizes; one compiled pass)."""
-    cam = scene.camera
-    tris = window_triangles(scene, settings)
-    bounds = pixel_bounds(tris, cam.width, cam.height, radius_px(scene, settings))
-    return jnp.sum(bounds.count.astype(jnp.float32))
+    """Fragment slots the scene asks for (sum of the pixel-box sizes; one compiled pass).
+
+    Traced with NaN checks (no host callback, so the persistent cache can keep it): callers
+    check the camera on the host first (`plan_capacity`)."""
+    with traced_checks("nan"):
+        cam = scene.camera
+        tris = window_triangles(scene, settings)
+        bounds = pixel_bounds(tris, cam.width, cam.height, radius_px(scene, settings))
+        return jnp.sum(bounds.count.astype(jnp.float32))
 
 
 def _round_capacity(n: float | int) -> int:
@@ -112,6 +118,7 @@ def plan_capacity(scene: Scene, settings: RenderSettings, margin: float | int = 
     """
     if is_traced((scene, settings)):
         raise ValueError("plan_capacity needs concrete inputs: call it outside jit/vmap/grad")
+    check_camera(scene.camera)
     needed = float(_fragments_needed(scene, settings))
     _check_slots(scene, settings, needed * margin)
     return _round_capacity(needed * margin)

@@ -13,7 +13,10 @@ Return codes: 0 success, 1 a runtime failure (an output file could not be writte
 renderer failed), 2 a usage error or an invalid scene file, mesh or image (one line on stderr
 that names the key or file at fault), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
 Every error is one line `diffrast: error: ...` without a traceback; `--debug` (before or
-after the command) lets exceptions through with their tracebacks. Output paths are checked
+after the command) lets exceptions through with their tracebacks. Compiled programs are kept
+in JAX's persistent compilation cache (a per-user folder, see `diffrast.compile_cache`), so a
+second run of the same command skips compilation; `--no-compile-cache` (or
+`DIFFRAST_NO_COMPILE_CACHE=1`) turns that off. Output paths are checked
 before any work is done, and outputs are written atomically (an interrupted write leaves
 neither a partial file nor a hidden temporary file).
 """
@@ -30,7 +33,7 @@ import time
 from pathlib import Path
 from collections.abc import Sequence
 
-from diffrast import _interrupt
+from diffrast import _interrupt, compile_cache
 from diffrast import scene_file as sf
 
 PROG = "diffrast"
@@ -202,10 +205,13 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_debug(p: argparse.ArgumentParser, default=argparse.SUPPRESS) -> None:
-    """The `--debug` flag (also accepted after a command)."""
+def add_common_flags(p: argparse.ArgumentParser, default=argparse.SUPPRESS) -> None:
+    """`--debug` and `--no-compile-cache` (accepted before or after a command)."""
     p.add_argument("--debug", action="store_true", default=default,
                    help="show Python tracebacks instead of one-line errors")
+    p.add_argument("--no-compile-cache", action="store_true", default=default,
+                   help="do not use the persistent compilation cache (see "
+                        "diffrast.compile_cache; also DIFFRAST_NO_COMPILE_CACHE=1)")
 
 
 def build_parser(commands: Sequence = ()) -> argparse.ArgumentParser:
@@ -215,11 +221,11 @@ def build_parser(commands: Sequence = ()) -> argparse.ArgumentParser:
         prog=PROG, description="diffrast: a differentiable mesh renderer in JAX."
     )
     parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
-    add_debug(parser, False)
+    add_common_flags(parser, False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     render = sub.add_parser("render", help="render a scene file to a PNG")
-    add_debug(render, argparse.SUPPRESS)
+    add_common_flags(render, argparse.SUPPRESS)
     render.add_argument("scene", metavar="SCENE.toml", help="scene file")
     render.add_argument(
         "-o", "--output", metavar="OUT.png", help="output image (default: SCENE's name .png)"
@@ -277,6 +283,8 @@ def main(argv: Sequence[str] | None = None, *, commands: Sequence = ()) -> int:
             print_error(f"a command is required ({names}); see {PROG} --help")
             return 2
         args.argv = argv  # recorded in result.json
+        if not args.no_compile_cache:  # before the first compilation of this process
+            compile_cache.enable_compile_cache()
         with _interrupt.deferred():  # Ctrl-C never raises inside XLA (see diffrast._interrupt)
             return args.func(args)
     except KeyboardInterrupt:

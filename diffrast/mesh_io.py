@@ -10,9 +10,6 @@ import pathlib
 
 import jax.numpy as jnp
 import numpy as np
-import trimesh
-import trimesh.exchange.gltf
-import trimesh.exchange.obj
 from jaxtyping import DTypeLike
 from PIL import Image
 
@@ -39,7 +36,7 @@ def _image_to_float(image: Image.Image) -> np.ndarray:
     return np.asarray(image.convert("RGB"), dtype=np.float32) / 255.0
 
 
-def _geometry_arrays(geometry: trimesh.Trimesh, textures: dict) -> dict:
+def _geometry_arrays(geometry, textures: dict) -> dict:
     """The arrays of one trimesh geometry in its own frame (NumPy, float64).
 
     Normals only when the file provided them (trimesh keeps loaded normals in its cache and
@@ -176,6 +173,8 @@ def load_mesh(
     path = _existing_file(path, "load_mesh")
     if path.suffix.lower() == ".obj":
         _check_obj_indices(path)
+    import trimesh  # imported on first use: it takes ~0.5 s, most runs never read a mesh
+
     try:
         loaded = trimesh.load(path, process=process)
     except Exception as err:  # trimesh raises many types for unreadable files
@@ -209,7 +208,10 @@ def load_mesh(
 _MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 
 
-def _to_trimesh(mesh: Mesh, name: str) -> trimesh.Trimesh:
+def _to_trimesh(mesh: Mesh, name: str):
+    """`mesh` as a `trimesh.Trimesh` (with its texture or vertex colours)."""
+    import trimesh
+
     tm = trimesh.Trimesh(
         vertices=np.asarray(mesh.vertices, dtype=np.float64),
         faces=np.asarray(mesh.faces, dtype=np.int64),
@@ -245,6 +247,9 @@ def save_mesh(mesh: Mesh, path: PathLike) -> None:
             f"save_mesh: cannot write '{path}': unknown format {path.suffix!r}; use one of "
             f"{', '.join('.' + f for f in _MESH_FORMATS)}"
         )
+    import trimesh.exchange.gltf
+    import trimesh.exchange.obj
+
     tm = _to_trimesh(mesh, name=path.stem)
     if file_type == "obj":
         text, extra = trimesh.exchange.obj.export_obj(

@@ -30,10 +30,11 @@ from jaxtyping import Array, Bool, Float, Int
 from ._args import is_positive_int, is_traced
 from ._numerics import as_float
 from .blend import hard_blend, soft_blend
-from .camera import AbstractCamera
+from .camera import AbstractCamera, check_camera
 from .capacity import _check_memory, _default_capacity, plan_capacity, radius_px, soft_coverage
 from .capacity import _fragments_needed as _fragments_needed  # read by benchmarks.run.plan
 from .capacity import estimate_memory as estimate_memory
+from .checks import check, traced_checks, traced_checks_mode
 from .mesh import Mesh
 from .raster import expand_fragments, pixel_bounds
 from .shading import Light, Material, check_lights, check_values
@@ -177,20 +178,39 @@ def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput
     if not isinstance(settings, RenderSettings):
         raise TypeError(f"render(settings=...) must be a diffrast.RenderSettings; got "
                         f"{type(settings).__name__}")
+    traced = is_traced((scene, settings))
+    if not traced:
+        check_camera(scene.camera)
     capacity = settings.capacity
     if capacity is None:
-        if is_traced((scene, settings)):
-            capacity = _default_capacity(scene, settings)
-        else:
-            capacity = plan_capacity(scene, settings)
+        capacity = _default_capacity(scene, settings) if traced else plan_capacity(scene, settings)
     chunk = min(settings.chunk, capacity)
     capacity = chunk * math.ceil(capacity / chunk)
     _check_memory(scene, settings, capacity, MEMORY_LIMIT)  # before anything is allocated
-    return _render(scene, settings, capacity, chunk)
+    if traced:  # inside the caller's program: its check mode (`eqx.error_if` by default)
+        return _render(scene, settings, capacity, chunk, traced_checks_mode())
+    # Called on concrete values: the camera was checked above and an overflow is raised here,
+    # so the program has no host callback and JAX's persistent cache can store it.
+    out = _render(scene, settings, capacity, chunk, "nan")
+    if settings.on_overflow == "error" and bool(out.overflow):
+        raise RuntimeError(OVERFLOW_MESSAGE)
+    return out
+
+
+OVERFLOW_MESSAGE = (
+    "diffrast.render: the scene needs more fragment slots than RenderSettings.capacity; "
+    "call diffrast.plan_capacity(scene, settings) outside jit/vmap and pass capacity=")
 
 
 @eqx.filter_jit
-def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -> RenderOutput:
+def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int,
+            checks: str) -> RenderOutput:
+    with traced_checks(checks):
+        return _render_stages(scene, settings, capacity, chunk)
+
+
+def _render_stages(scene: Scene, settings: RenderSettings, capacity: int,
+                   chunk: int) -> RenderOutput:
     cam = scene.camera
     width, height = cam.width, cam.height
     cull = settings.cull_backfaces
@@ -213,11 +233,8 @@ def _render(scene: Scene, settings: RenderSettings, capacity: int, chunk: int) -
             tris, slots, cand, inside, zmax, surface, scene.material, scene.lights,
             soft=soft, chunk=chunk, background=background)
         face = jnp.full((width * height,), -1, jnp.int32)
-    if settings.on_overflow == "error":
-        rgb = eqx.error_if(
-            rgb, slots.overflow,
-            "diffrast.render: the scene needs more fragment slots than RenderSettings.capacity; "
-            "call diffrast.plan_capacity(scene, settings) outside jit/vmap and pass capacity=")
+    if settings.on_overflow == "error" and traced_checks_mode() == "raise":
+        rgb = check(rgb, slots.overflow, OVERFLOW_MESSAGE)
     return RenderOutput(
         rgb=rgb.reshape(height, width, 3), alpha=alpha.reshape(height, width),
         depth=depth.reshape(height, width), normal=normal.reshape(height, width, 3),

@@ -16,6 +16,7 @@ import pathlib
 
 import numpy as np
 
+from diffrast.compile_cache import enable_compile_cache
 from diffrast.scene_graph import bicycle, flatten, world_matrices
 
 
@@ -27,7 +28,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                         metavar=("X", "Y", "Z"), help="frame position Td")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("bicycle.png"),
                         help="output image (PNG)")
-    return parser.parse_args(argv)
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not use the persistent compilation cache")
+    args = parser.parse_args(argv)
+    if not args.no_compile_cache:
+        enable_compile_cache()
+    return args
 
 
 def render_bike(root, out: pathlib.Path, width: int, height: int) -> None:

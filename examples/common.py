@@ -14,13 +14,19 @@ import diffrast as dr
 
 
 def parse_args(doc: str, output: str, argv=None, extra=None) -> argparse.Namespace:
-    """`--quick` (small images, few steps) and `-o OUTDIR`, plus what `extra(parser)` adds."""
+    """`--quick` (small images, few steps), `-o OUTDIR` and `--no-compile-cache`, plus what
+    `extra(parser)` adds; turns on the persistent compilation cache unless told not to."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small image, few steps")
     parser.add_argument("-o", "--output", default=output, help=f"output folder ({output})")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not use the persistent compilation cache")
     if extra is not None:
         extra(parser)
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if not args.no_compile_cache:
+        dr.enable_compile_cache()
+    return args
 
 
 def built_in_scene(size: int, *, eye=(2.0, 1.5, 2.5), fov_y=40.0) -> dr.Scene:

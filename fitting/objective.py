@@ -336,8 +336,19 @@ class Objective(eqx.Module):
 
 
 def residual_fn(y: Float[ArrayLike, " n"], objective: Objective) -> tuple[Array, Aux]:
-    """The residual vector `[m]` at `y` and `Aux` (see the module docstring)."""
+    """The residual vector `[m]` at `y` and `Aux` (see the module docstring).
+
+    Traced with NaN checks (`diffrast.traced_checks("nan")`): an invalid bound value (say a
+    camera pushed past a limit) makes the residuals NaN, which stops a fit with
+    `stopped = "nan"`, instead of a host callback, which would keep the fit's compiled programs
+    out of JAX's persistent compilation cache.
+    """
     _TRACES["residual_fn"] += 1
+    with dr.traced_checks("nan"):
+        return _residuals(y, objective)
+
+
+def _residuals(y, objective: Objective) -> tuple[Array, Aux]:
     cfg = objective.loss
     parts, rgbs, alphas, overflow, needed = [], [], [], [], []
     background = objective.settings.background

@@ -273,7 +273,7 @@ def run_demo(args: argparse.Namespace) -> int:
 def add_fit_command(sub) -> None:
     """Add `fit` to a `diffrast.cli` subparsers object."""
     p = sub.add_parser("fit", help="fit free scene values to target images")
-    dcli.add_debug(p)
+    dcli.add_common_flags(p)
     add_fit_arguments(p)
     p.set_defaults(func=run_fit)
 
@@ -282,7 +282,7 @@ def add_demo_command(sub) -> None:
     """Add `demo` to a `diffrast.cli` subparsers object."""
     p = sub.add_parser("demo",
                        help="recover a known pose, light and material of the built-in object")
-    dcli.add_debug(p)
+    dcli.add_common_flags(p)
     add_demo_arguments(p)
     p.set_defaults(func=run_demo)
 

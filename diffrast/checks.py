@@ -1,0 +1,84 @@
+"""Run-time checks on traced values: raise through a host callback, or turn the output into NaN.
+
+A check on a concrete value raises at once, in Python. A check on a traced value (under
+`jit`/`grad`/`vmap`) is compiled into the program, in one of two modes:
+
+- `"raise"` (the default): `eqx.error_if`, which calls back to the host and raises there with
+  the message. Host callbacks keep JAX's persistent compilation cache from storing the program
+  (XLA cannot serialise them), so every new process compiles it again.
+- `"nan"`: the checked output becomes NaN where the check fails; no host callback, so the
+  program can be cached. Use it for programs whose inputs were validated on the host and whose
+  callers watch for NaN. diffrast's own compiled entry points use it: `render` called on
+  concrete inputs validates the camera on the host, compiles with `"nan"` and raises a
+  capacity overflow on the host after the run; capacity planning does the same. The fitting
+  drivers trace their step programs with `"nan"` and stop a fit whose loss turns NaN
+  (`stopped = "nan"`), saying so.
+
+`traced_checks(mode)` sets the mode while a program is *traced* (it is read at trace time, so
+a compiled program keeps the mode it was traced with: jit entry points that use it pass the
+mode as a static argument or set it inside their body).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+from collections.abc import Iterator
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Bool, PyTree
+
+MODES = ("raise", "nan")
+_MODE: contextvars.ContextVar[str] = contextvars.ContextVar("diffrast.traced_checks",
+                                                            default="raise")
+
+
+@contextlib.contextmanager
+def traced_checks(mode: str) -> Iterator[None]:
+    """Within the block, checks on traced values use `mode` (`"raise"` or `"nan"`).
+
+    **Arguments:**
+
+    - `mode`: `"raise"` (`eqx.error_if`, a host callback) or `"nan"` (NaN outputs, no
+        callback; the program can be stored in the persistent compilation cache).
+    """
+    if mode not in MODES:
+        raise ValueError(f"traced_checks(mode=...) must be one of {MODES}; got {mode!r}")
+    token = _MODE.set(mode)
+    try:
+        yield
+    finally:
+        _MODE.reset(token)
+
+
+def traced_checks_mode() -> str:
+    """The mode `check` uses now: `"raise"` (default) or `"nan"` (inside `traced_checks`)."""
+    return _MODE.get()
+
+
+def check(out: PyTree, bad: Bool[ArrayLike, "..."], message: str) -> PyTree:
+    """`out`, checked: where any of `bad` is true, raise `message` (mode `"raise"`) or return
+    `out` with every floating leaf NaN (mode `"nan"`).
+
+    **Arguments:**
+
+    - `out`: the pytree the check guards (it must contain a floating array in mode `"nan"`).
+    - `bad`: boolean array, any shape; true marks a failure.
+    - `message`: the error text (mode `"raise"`).
+
+    **Returns:**
+
+    `out`, unchanged where no check fails.
+    """
+    if _MODE.get() == "raise":
+        return eqx.error_if(out, bad, message)
+    failed = jnp.any(jnp.asarray(bad))
+
+    def poison(x: Array) -> Array:
+        if not jnp.issubdtype(jnp.result_type(x), jnp.inexact):
+            return x
+        return jnp.where(failed, jnp.asarray(jnp.nan, jnp.result_type(x)), x)
+
+    return jax.tree.map(poison, out)
