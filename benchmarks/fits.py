@@ -21,6 +21,34 @@ FIT_POSE_DEGREES = 20.0
 FIT_POSE_SHIFT = (0.13, -0.09, 0.09)
 FIT_SOFT = (3e-4, 1e-3)  # σ, γ of examples/fit_pose.py
 
+_COMPILES: list | None = None  # (function name, seconds) of XLA compilations while recording
+
+
+def _on_duration(event: str, duration: float, **kwargs) -> None:
+    if _COMPILES is not None and event == "/jax/core/compile/backend_compile_duration":
+        _COMPILES.append((kwargs.get("fun_name", "?"), duration))
+
+
+def _record_compiles():
+    """Start recording XLA compile times (a listener registered once per process)."""
+    global _COMPILES
+    import jax
+
+    if not getattr(_record_compiles, "registered", False):
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
+        _record_compiles.registered = True
+    _COMPILES = []
+    return _COMPILES
+
+
+def _compile_summary(records: list) -> dict:
+    """Total XLA compile seconds, the solver step's (`_step`) and the largest program's."""
+    total = sum(d for _, d in records)
+    step = sum(d for n, d in records if n.endswith("_step"))
+    name, longest = max(records, key=lambda r: r[1]) if records else ("-", 0.0)
+    return {"compile_total_s": total, "step_compile_s": step, "longest_compile": [name, longest],
+            "compiles": len(records)}
+
 
 def fit_benchmarks(log=print, size: int = 128, steps: int | None = None) -> dict:
     """Time the pose fit and the light+material fit at `size`² (at most `steps` LM steps),
@@ -101,8 +129,10 @@ def _fit_with_package(ft, size: int, steps: int, log) -> dict:
         problem = pose_problem(size)
         setup_s = time.perf_counter() - t_start
         t_fit = time.perf_counter()
+        records = _record_compiles()
         result, deg, dist = run_pose_fit(problem, steps)
         fit_s = time.perf_counter() - t_fit
+        compiles = _compile_summary(records)
         wall = time.perf_counter() - t_start
         traces1 = ft.trace_count()
         t_warm = time.perf_counter()
@@ -124,9 +154,10 @@ def _fit_with_package(ft, size: int, steps: int, log) -> dict:
             "final_rotation_error_deg": deg, "final_translation_error": dist,
             "final_rotation_error_rad": math.radians(deg),
             "converged": bool(deg < 1.0 and dist < 0.01),
-            "capacity": result.objective.settings.capacity}
+            "capacity": result.objective.settings.capacity, **compiles}
         log(f"  pose fit (fitting): {wall:.2f} s incl. compile, {warm:.2f} s warm, "
-            f"{result.steps} steps, error {deg:.2g}° / {dist:.2g}")
+            f"{result.steps} steps, error {deg:.2g}° / {dist:.2g}; LM step compile "
+            f"{compiles['step_compile_s']:.2f} s of {compiles['compile_total_s']:.2f} s")
     except Exception as exc:  # noqa: BLE001 - recorded, the other fit still runs
         res["pose"] = _failure(exc, "pose fit", log)
 

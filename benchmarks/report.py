@@ -29,6 +29,7 @@ def write_markdown(results: dict, path: str | os.PathLike) -> None:
          *_scaling_sections(results.get("scaling", {}), cfg),
          *_recompile_section(results.get("recompile")),
          *_fit_section(results.get("fit")),
+         *_startup_section(results.get("startup")),
          *_profile_section(results.get("profile"))]
     pathlib.Path(path).write_text("\n".join(L) + "\n")
 
@@ -156,13 +157,34 @@ def _fit_section(fit) -> list:
             L.append(f"* {k}: {d['what']}: **{d['wall_s_including_compile']:.2f} s** "
                      f"including compilation, {d['warm_wall_s']:.2f} s warm, "
                      f"{d['steps']} steps, converged: {d.get('converged')} "
-                     f"({d['result']}); {_fit_errors(k, d)}")
+                     f"({d['result']}); {_fit_errors(k, d)}"
+                     + (f"; XLA compile {d['compile_total_s']:.1f} s in total, the LM step "
+                        f"{d['step_compile_s']:.1f} s" if "step_compile_s" in d else ""))
     fp = fit.get("fitting_package")
     if fp:  # recorded by runs before the fitting package's API became fixed
         L.append(f"* fitting package: importable {fp.get('importable')}, used "
                  f"{fp.get('used')}" + (f", missing API {fp['missing']}" if fp.get("missing")
                                          else "") + (f" ({fp['note']})" if fp.get("note")
                                                      else ""))
+    return L
+
+
+def _startup_section(st) -> list:
+    if not st:
+        return []
+    L = ["", "## Cold and warm processes (persistent compilation cache)", "",
+         "Each command run twice in a fresh process against one new cache folder: cold = "
+         "empty cache (compiles and stores), warm = the second run (loads). `own` is the "
+         "time the command reports (after imports), `wall` the whole process.", "",
+         "| command | cold own / wall (s) | warm own / wall (s) | cache |", "|---|---|---|---|"]
+    for name, d in st.items():
+        def cell(r):
+            if r.get("returncode") != 0:
+                return "failed"
+            own = r.get("reported_s")
+            return f"{own:.1f} / {r['wall_s']:.1f}" if own is not None else f"– / {r['wall_s']:.1f}"
+        L.append(f"| {name}: `{d['command']}` | {cell(d['cold'])} | {cell(d['warm'])} | "
+                 f"{d['cache_bytes'] / 1e6:.1f} MB |")
     return L
 
 

@@ -4,7 +4,7 @@
         [--sizes 64,128,256,512] [--faces 1280,5120,20480,81920,327680]
         [--modes hard,soft] [--sigmas 1e-4,1e-5] [--batch 1,8] [--repeats 5]
         [--max-slots 64M] [--llvmpipe | --no-llvmpipe] [--targets | --no-targets]
-        [--fit] [--profile] [--write-results benchmarks/RESULTS.md]
+        [--fit] [--startup] [--profile] [--write-results benchmarks/RESULTS.md]
     python -m benchmarks.run --from-json benchmarks/results.json --write-results RESULTS.md
 
 The scene (PyTorch3D's shared benchmark meshes, see docs in benchmarks/README.md): an
@@ -40,6 +40,7 @@ from .machine import machine_info, versions
 from .profiling import profile_stages, recompile_check
 from .report import write_markdown
 from .scenes import BATCH_METHODS, FACES_TO_LEVEL, scene_record
+from .startup import startup_benchmarks
 from .targets import evaluate_targets
 
 SCHEMA = "diffrast-benchmarks/1"
@@ -99,6 +100,9 @@ def parse_args(argv=None):
     p.add_argument("--radii", type=_floats, default=list(COVERAGE_RADII),
                    help="sphere radii of the covered-pixels sweep (default 0.25,0.5,0.75,1)")
     p.add_argument("--fit", action="store_true", help="time the pose and light+material fits")
+    p.add_argument("--startup", action="store_true",
+                   help="time cold and warm processes (empty, then warm persistent "
+                        "compilation cache): diffrast demo, diffrast render, the pose fit")
     p.add_argument("--profile", action="store_true",
                    help="time the render stages of the standard soft (and hard) case")
     p.add_argument("--resume", action="store_true",
@@ -170,6 +174,10 @@ def main(argv=None, log=print) -> dict:
             log("fit benchmarks")
             results["fit"] = fit_benchmarks(log)
             save()
+        if a.startup:
+            log("startup: cold and warm processes (persistent compilation cache)")
+            results["startup"] = startup_benchmarks(log)
+            save()
         if a.profile:
             log("profile: stages of the standard cases")
             results["profile"] = []
@@ -206,7 +214,7 @@ def new_results(a, argv, gl) -> dict:
         "machine": machine_info(), "versions": versions(gl),
         "config": {k: getattr(a, k) for k in ("sizes", "faces", "modes", "sigmas", "batch",
                                               "batch_method", "repeats", "max_slots",
-                                              "llvmpipe", "quick", "targets", "fit",
+                                              "llvmpipe", "quick", "targets", "fit", "startup",
                                               "profile", "std_faces", "std_size", "radii")},
         "scene": scene_record(),
         "llvmpipe": {"enabled": gl.enabled, "reason": gl.reason, "info": gl.info},

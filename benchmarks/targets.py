@@ -18,12 +18,18 @@ PYTORCH3D_CPU_SOURCE = ("the issue's PyTorch3D CPU figure: 71 s forward+backward
                         "standard soft scene (quoted constant, not measured here)")
 
 TARGETS = dict(
-    hard_vs_llvmpipe=1.0,         # hard fwd+bwd ≤ 1.0 × llvmpipe forward (same run)
+    hard_vs_llvmpipe=2.0,         # hard fwd+bwd ≤ 2 × llvmpipe forward (same run; issue 12)
     soft_fwd_bwd_s=0.150,         # soft (σ = γ = 1e-4) fwd+bwd ≤ 150 ms
+    soft_bwd_ratio=2.0,           # … and ≤ 2 × its own forward (issue 12)
+    soft_1e5_fwd_bwd_s=0.060,     # soft σ = γ = 1e-5 fwd+bwd ≤ 60 ms (issue 12)
+    lm_step_compile_s=5.0,        # the pose fit's LM step compiles in ≤ 5 s (issue 12)
+    pose_fit_warm_s=3.0,          # pose fit with a warm persistent cache ≤ 3 s (issue 12)
+    pose_fit_cold_s=10.0,         # … with an empty cache ≤ 10 s
+    demo_warm_s=10.0,             # `diffrast demo` with a warm cache ≤ 10 s
     soft_speedup_vs_pytorch3d=100.0,
     soft_peak_memory_bytes=500e6,  # ≤ 500 MB (10^6 bytes)
     slope=1.0,                    # log-log slope of time vs faces / vs covered pixels
-    compile_s=10.0,
+    compile_s=5.0,                # standard soft/hard fwd and fwd+bwd compile ≤ 5 s (issue 12)
     traces=1,
     pose_fit_s=3.0,
 )
@@ -52,9 +58,71 @@ def evaluate_targets(runner, results: dict) -> list:
             *_soft_targets(soft, std),
             *_faces_slope_targets(scaling["faces"], S),
             *_coverage_slope_targets(scaling["coverage"], F, S),
+            _soft_ratio(soft, std),
+            _soft_1e5(runner.cases.get(case_key("soft", 1e-5, F, S, 1)), std),
             _compile_time(hard, soft, std),
+            _lm_step_compile(results.get("fit")),
             _no_recompiles(results.get("recompile")),
-            _pose_fit_time(results.get("fit"))]
+            _pose_fit_time(results.get("fit")),
+            *_startup_targets(results.get("startup"))]
+
+
+def _soft_ratio(soft, std):
+    if _ok(soft, "fwd_bwd") and _ok(soft, "fwd"):
+        v = soft["fwd_bwd"]["min_s"] / soft["fwd"]["min_s"]
+        return _target("soft_fwd_bwd_over_fwd", f"soft (σ=γ=1e-4) fwd+bwd ≤ 2× its forward "
+                       f"({std})", v, TARGETS["soft_bwd_ratio"], "×",
+                       v <= TARGETS["soft_bwd_ratio"],
+                       {"fwd_ms": soft["fwd"]["min_s"] * 1e3,
+                        "fwd_bwd_ms": soft["fwd_bwd"]["min_s"] * 1e3})
+    return _target("soft_fwd_bwd_over_fwd", "soft fwd+bwd ≤ 2× its forward", None,
+                   TARGETS["soft_bwd_ratio"], "×", None, "not measured")
+
+
+def _soft_1e5(c, std):
+    if _ok(c, "fwd_bwd"):
+        t = c["fwd_bwd"]["min_s"]
+        return _target("soft_1e-5_fwd_bwd_time", f"soft σ=γ=1e-5 fwd+bwd ≤ 60 ms ({std})",
+                       t * 1e3, TARGETS["soft_1e5_fwd_bwd_s"] * 1e3, "ms",
+                       t <= TARGETS["soft_1e5_fwd_bwd_s"])
+    return _target("soft_1e-5_fwd_bwd_time", "soft σ=γ=1e-5 fwd+bwd ≤ 60 ms", None,
+                   TARGETS["soft_1e5_fwd_bwd_s"] * 1e3, "ms", None,
+                   "not measured (--sigmas with 1e-5 and --targets)")
+
+
+def _lm_step_compile(fit):
+    pose = (fit or {}).get("pose") or {}
+    if "step_compile_s" in pose:
+        v = pose["step_compile_s"]
+        return _target("lm_step_compile", "the pose fit's LM step compiles in ≤ 5 s", v,
+                       TARGETS["lm_step_compile_s"], "s", v <= TARGETS["lm_step_compile_s"],
+                       {"compile_total_s": pose.get("compile_total_s"),
+                        "longest_compile": pose.get("longest_compile")})
+    return _target("lm_step_compile", "the pose fit's LM step compiles in ≤ 5 s", None,
+                   TARGETS["lm_step_compile_s"], "s", None, "not measured (run with --fit)")
+
+
+def _startup_targets(st) -> list:
+    """Cold/warm processes with the persistent cache (`--startup`, benchmarks/startup.py)."""
+    specs = (("pose_fit_warm", "pose_fit", "warm", "pose fit at 128² with a warm cache ≤ 3 s",
+              TARGETS["pose_fit_warm_s"]),
+             ("pose_fit_cold", "pose_fit", "cold", "pose fit at 128² with an empty cache ≤ 10 s",
+              TARGETS["pose_fit_cold_s"]),
+             ("demo_warm", "demo", "warm", "`diffrast demo` with a warm cache ≤ 10 s",
+              TARGETS["demo_warm_s"]))
+    out = []
+    for name, cmd, which, text, limit in specs:
+        rec = ((st or {}).get(cmd) or {}).get(which) or {}
+        if "reported_s" not in rec:
+            out.append(_target(name, text, None, limit, "s", None,
+                               rec.get("error", "not measured (run with --startup)")))
+            continue
+        v = rec["reported_s"]
+        ok = v <= limit and rec.get("returncode") == 0 and rec.get("converged", True)
+        out.append(_target(name, text + " (the command's own time; process wall in detail)",
+                           v, limit, "s", ok, {"process_wall_s": rec["wall_s"],
+                                               "steps": rec.get("steps")}))
+    return out
 
 
 def _hard_vs_llvmpipe(hard, std, gl):
@@ -65,8 +133,9 @@ def _hard_vs_llvmpipe(hard, std, gl):
                        v, TARGETS["hard_vs_llvmpipe"], "×", v <= TARGETS["hard_vs_llvmpipe"],
                        {"diffrast_fwd_bwd_min_s": hard["fwd_bwd"]["min_s"],
                         "llvmpipe_fwd_min_s": hard["llvmpipe"]["min_s"]})
-    return _target("hard_fwd_bwd_vs_llvmpipe", f"hard fwd+bwd ≤ 1.0× llvmpipe forward ({std})",
-                   None, 1.0, "×", None,
+    return _target("hard_fwd_bwd_vs_llvmpipe",
+                   f"hard fwd+bwd ≤ {TARGETS['hard_vs_llvmpipe']}× llvmpipe forward ({std})",
+                   None, TARGETS["hard_vs_llvmpipe"], "×", None,
                    "not measured" + ("" if gl.enabled else
                                      f" (llvmpipe unavailable: {gl.reason})"))
 
@@ -166,10 +235,12 @@ def _compile_time(hard, soft, std):
         for k in ("fwd", "fwd_bwd"):
             if _ok(c, k):
                 comp[f"{lab} {k}"] = c[k]["compile_s"]
+    limit = TARGETS["compile_s"]
     if not comp:
-        return _target("compile_time", "compile ≤ 10 s", None, 10.0, "s", None, "not measured")
+        return _target("compile_time", f"compile ≤ {limit:g} s", None, limit, "s", None,
+                       "not measured")
     worst = max(comp.values())
-    return _target("compile_time", f"compile ≤ 10 s (worst of the standard cases, {std})",
+    return _target("compile_time", f"compile ≤ {limit:g} s (worst of the standard cases, {std})",
                    worst, TARGETS["compile_s"], "s", worst <= TARGETS["compile_s"], comp)
 
 
@@ -190,8 +261,8 @@ def _no_recompiles(rc):
 def _pose_fit_time(fit):
     if fit and "pose" in fit and "wall_s_including_compile" in fit["pose"]:
         w = fit["pose"]["wall_s_including_compile"]
-        return _target("pose_fit_time", "6-DoF pose fit at 128² ≤ 3 s wall (incl. "
-                       "compile), converged", w, TARGETS["pose_fit_s"], "s",
+        return _target("pose_fit_time", "6-DoF pose fit at 128² in one process ≤ 3 s wall "
+                       "(incl. compile, no persistent cache), converged", w, TARGETS["pose_fit_s"], "s",
                        w <= TARGETS["pose_fit_s"] and fit["pose"]["converged"],
                        {k: fit["pose"].get(k) for k in ("warm_wall_s", "steps", "converged",
                                                         "final_rotation_error_rad",

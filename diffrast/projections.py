@@ -4,7 +4,8 @@ Part of `diffrast.transforms` (which re-exports every public name here; same con
 its docstring): projections produce OpenGL clip coordinates, the camera looks down −z,
 `ndc = clip[:3] / clip[3]` and the near plane lands on `z_ndc = −1`. Each public function
 validates its arguments in Python, then calls a jitted core (`_name`); for traced values the
-parameters are checked at run time (one `eqx.error_if` per matrix).
+parameters are checked at run time (one `checks.check` per matrix: `eqx.error_if`, or NaN
+inside `traced_checks("nan")`).
 """
 
 from __future__ import annotations

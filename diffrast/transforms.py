@@ -13,7 +13,7 @@ arrays in the floating dtype of its array inputs; integers and plain Python numb
 the default float (float32, or float64 with `jax_enable_x64`). Arguments are validated at the
 boundary: wrong shapes always raise `ValueError` naming the argument; value checks (zero
 axis, bad near/far, ...) raise `ValueError` for concrete values. For traced values, only the
-projection and window parameters are checked at run time (one `eqx.error_if` per matrix);
+projection and window parameters are checked at run time (one `checks.check` per matrix);
 degenerate traced inputs elsewhere give finite (documented) results, never NaN.
 
 Each public function validates and converts its arguments in Python, then calls a jitted core

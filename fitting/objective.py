@@ -396,14 +396,33 @@ def lsq_fn(y: Float[ArrayLike, " n"], objective: Objective) -> tuple[Array, Aux]
 def _lsq_fn_jvp(primals, tangents):
     y, objective = primals
     ty, _ = tangents
-
-    def f(y):
-        r, aux = residual_fn(y, objective)
-        return r, (r, aux)
-
-    J, (r, aux) = jax.jacfwd(f, has_aux=True)(y)
+    (r, aux), J = jacobian_columns(lambda y: residual_fn(y, objective), y)
     t_r = jnp.zeros_like(r) if ty is None else J @ ty
     return (r, aux), (t_r, jax.tree_util.tree_map(lambda _: None, aux))
+
+
+def jacobian_columns(fn, y: Float[Array, " n"]):
+    """`(fn(y), J)`: the outputs of `fn(y) -> (r[m], aux)` and `J = ∂r/∂y` (`[m n]`, forward
+    mode).
+
+    On CPU the `n` columns are one `jvp` after another (`jax.lax.map` over the basis vectors,
+    one primal evaluation more): XLA:CPU vectorises the renderer's tangents badly, and the
+    batched form (`jax.jacfwd`, a `vmap` over the basis) is about 2× slower at run time and
+    compiles about 1.5× longer (6-DoF pose at 128², soft: 290 → 135 ms per Jacobian, compile
+    10.4 → 6.6 s; benchmarks/RESULTS.md). On other backends, `jax.jacfwd`.
+    """
+    y = jnp.asarray(y)
+    if jax.default_backend() != "cpu":
+        def with_aux(y):
+            out = fn(y)
+            return out[0], out
+
+        J, out = jax.jacfwd(with_aux, has_aux=True)(y)
+        return out, J
+    out = fn(y)
+    basis = jnp.eye(y.shape[0], dtype=y.dtype)
+    columns = jax.lax.map(lambda t: jax.jvp(lambda y: fn(y)[0], (y,), (t,))[1], basis)
+    return out, columns.T
 
 
 def scalar_fn(y: Float[ArrayLike, " n"], objective: Objective) -> tuple[Array, Aux]:

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .objective import Objective, residual_fn
+from .objective import Objective, jacobian_columns, residual_fn
 from .params import Params
 
 __all__ = ["Uncertainty", "jacobian", "user_jacobian", "from_jacobian", "standard_errors"]
@@ -73,11 +73,7 @@ class Uncertainty:
 
 @eqx.filter_jit
 def _jacobian(y, objective):
-    def f(y):
-        r, _ = residual_fn(y, objective)
-        return r, r
-
-    J, r = jax.jacfwd(f, has_aux=True)(y)
+    (r, _), J = jacobian_columns(lambda y: residual_fn(y, objective), y)
     return r, J
 
 
