@@ -1,6 +1,18 @@
 """Test configuration: float64 everywhere (gradient checks against finite differences need it).
 
 Tests that check float32 behaviour build float32 arrays explicitly.
+
+Compiled programs are shared through JAX's persistent compilation cache in
+`.pytest_cache/diffrast-jax` (both xdist workers and every `diffrast`/example subprocess use
+it, and a second run of the suite loads instead of compiling; `DIFFRAST_NO_COMPILE_CACHE=1`
+turns it off).
+
+Memory maps: XLA:CPU maps a few memory regions per compiled program and Linux allows a process
+`vm.max_map_count` (65,530 by default) of them; a test worker that has compiled thousands of
+programs runs out, and XLA's next compilation segfaults (`backend_compile_and_load`; seen in
+`test_render.py` and `test_fuzz_finite.py` under `-n 1`). After each test, when the worker
+holds more than `MAX_MAPS` maps, `jax.clear_caches()` frees the compiled programs (those still
+needed are reloaded from the persistent cache).
 """
 
 import os
@@ -12,6 +24,40 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+CACHE = pathlib.Path(os.environ.get("DIFFRAST_TEST_CACHE_DIR",
+                                    REPO / ".pytest_cache" / "diffrast-jax"))
+MAX_MAPS = 30_000
+
+if os.environ.get("DIFFRAST_NO_COMPILE_CACHE", "").strip().lower() not in ("1", "true", "yes",
+                                                                           "on"):
+    # What diffrast.enable_compile_cache does (diffrast itself must not be imported before
+    # the jaxtyping import hook is installed, after this file is loaded).
+    os.environ["DIFFRAST_CACHE_DIR"] = str(CACHE)  # the subprocesses' cache too
+    CACHE.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(CACHE))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)
+
+
+def _num_maps() -> int:
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux
+        return 0
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    if _num_maps() > MAX_MAPS:
+        import gc
+
+        jax.clear_caches()
+        gc.collect()
+
 
 SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"
 
