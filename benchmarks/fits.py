@@ -44,7 +44,7 @@ def _record_compiles():
 def _compile_summary(records: list) -> dict:
     """Total XLA compile seconds, the solver step's (`_step`) and the largest program's."""
     total = sum(d for _, d in records)
-    step = sum(d for n, d in records if n.endswith("_step"))
+    step = sum(d for n, d in records if n.strip("jit()") == "_step")
     name, longest = max(records, key=lambda r: r[1]) if records else ("-", 0.0)
     return {"compile_total_s": total, "step_compile_s": step, "longest_compile": [name, longest],
             "compiles": len(records)}
@@ -56,7 +56,18 @@ def fit_benchmarks(log=print, size: int = 128, steps: int | None = None) -> dict
     import fitting
 
     steps = FIT_MAX_STEPS if steps is None else steps
-    return _fit_with_package(fitting, size, steps, log)
+    res = _fit_with_package(fitting, size, steps, log)
+    try:
+        res["jacobian"] = jacobian_strategies(size)
+        j = res["jacobian"]
+        log(f"  pose Jacobian at {size}²: jacfwd (vmap) {j['jacfwd_vmap']['min_s'] * 1e3:.0f} ms "
+            f"(compile {j['jacfwd_vmap']['compile_s']:.1f} s), one jvp per column (map) "
+            f"{j['columns_map']['min_s'] * 1e3:.0f} ms (compile "
+            f"{j['columns_map']['compile_s']:.1f} s), residuals "
+            f"{j['residuals']['min_s'] * 1e3:.0f} ms")
+    except Exception as exc:  # noqa: BLE001 - recorded
+        res["jacobian"] = _failure(exc, "Jacobian strategies", log)
+    return res
 
 
 def _failure(exc: Exception, what: str, log) -> dict:
@@ -103,6 +114,38 @@ def run_pose_fit(problem: dict, steps: int = FIT_MAX_STEPS):
                     progress=False, frame_every=0)
     deg, dist = ft.synthetic.pose_error(np.asarray(result.scene.model), problem["pose_true"])
     return result, deg, dist
+
+
+def jacobian_strategies(size: int = 128, repeats: int = 5) -> dict:
+    """Compile and run time of the pose fit's Jacobian (`[m 6]`, forward mode) two ways:
+    `jax.jacfwd` (a `vmap` over the basis) and `fitting.objective.jacobian_columns` (one `jvp`
+    per column, `jax.lax.map`; what the fits use on CPU)."""
+    import jax
+
+    import fitting as ft
+    from fitting.objective import jacobian_columns, residual_fn
+
+    from .harness import compile_fn, time_compiled
+
+    problem = pose_problem(size)
+    params = ft.Params.create(problem["initial"], ft.Free(lambda s: s.model, ft.Rigid))
+    objective = ft.Objective.create(params, problem["targets"], problem["settings"],
+                                    pyramid_levels=3)
+    y = params.y0()
+
+    def residuals(y):
+        return residual_fn(y, objective)[0]
+
+    out = {}
+    for name, fn in (("jacfwd_vmap", jax.jacfwd(residuals)),
+                     ("columns_map", lambda y: jacobian_columns(
+                         lambda y: residual_fn(y, objective), y)[1]),
+                     ("residuals", residuals)):
+        compiled, comp = compile_fn(fn, (y,))
+        t, _ = time_compiled(compiled, (y,), repeats)
+        out[name] = {"compile_s": comp["compile_s"], "min_s": t["min_s"],
+                     "median_s": t["median_s"]}
+    return out
 
 
 def _fit_with_package(ft, size: int, steps: int, log) -> dict:

@@ -160,6 +160,15 @@ def _fit_section(fit) -> list:
                      f"({d['result']}); {_fit_errors(k, d)}"
                      + (f"; XLA compile {d['compile_total_s']:.1f} s in total, the LM step "
                         f"{d['step_compile_s']:.1f} s" if "step_compile_s" in d else ""))
+    j = fit.get("jacobian")
+    if j and "error" not in j:
+        L.append(f"* the pose fit's Jacobian (`[m 6]`, forward mode, 128²): `jax.jacfwd` (vmap) "
+                 f"{j['jacfwd_vmap']['min_s'] * 1e3:.0f} ms, compile "
+                 f"{j['jacfwd_vmap']['compile_s']:.1f} s; one jvp per column "
+                 f"(`jacobian_columns`, lax.map, what fits use on CPU) "
+                 f"{j['columns_map']['min_s'] * 1e3:.0f} ms, compile "
+                 f"{j['columns_map']['compile_s']:.1f} s; the residuals alone "
+                 f"{j['residuals']['min_s'] * 1e3:.0f} ms")
     fp = fit.get("fitting_package")
     if fp:  # recorded by runs before the fitting package's API became fixed
         L.append(f"* fitting package: importable {fp.get('importable')}, used "

@@ -233,7 +233,7 @@ def _render_stages(scene: Scene, settings: RenderSettings, capacity: int,
             tris, slots, cand, inside, zmax, surface, scene.material, scene.lights,
             soft=soft, chunk=chunk, background=background)
         face = jnp.full((width * height,), -1, jnp.int32)
-    if settings.on_overflow == "error" and traced_checks_mode() == "raise":
+    if settings.on_overflow == "error":  # eqx.error_if, or NaN in traced_checks("nan")
         rgb = check(rgb, slots.overflow, OVERFLOW_MESSAGE)
     return RenderOutput(
         rgb=rgb.reshape(height, width, 3), alpha=alpha.reshape(height, width),
