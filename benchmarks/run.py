@@ -36,7 +36,7 @@ import jax
 
 from .cases import Runner, header, run_grid, run_target_cases
 from .fits import fit_benchmarks
-from .machine import machine_info, versions
+from .machine import git_commit, machine_info, versions
 from .profiling import profile_stages, recompile_check
 from .report import write_markdown
 from .scenes import BATCH_METHODS, FACES_TO_LEVEL, scene_record
@@ -209,6 +209,7 @@ def new_results(a, argv, gl) -> dict:
     return {
         "schema": SCHEMA,
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": git_commit(),
         "command": "python -m benchmarks.run " + " ".join(sys.argv[1:] if argv is None
                                                           else argv),
         "machine": machine_info(), "versions": versions(gl),

@@ -407,9 +407,9 @@ def jacobian_columns(fn, y: Float[Array, " n"]):
 
     On CPU the `n` columns are one `jvp` after another (`jax.lax.map` over the basis vectors,
     one primal evaluation more): XLA:CPU vectorises the renderer's tangents badly, and the
-    batched form (`jax.jacfwd`, a `vmap` over the basis) is about 2× slower at run time and
-    compiles about 1.5× longer (6-DoF pose at 128², soft: 290 → 135 ms per Jacobian, compile
-    10.4 → 6.6 s; benchmarks/RESULTS.md). On other backends, `jax.jacfwd`.
+    batched form (`jax.jacfwd`, a `vmap` over the basis) is about 1.8× slower at run time and
+    compiles longer (6-DoF pose at 128², soft: 233 → 126 ms per Jacobian, compile 8.9 → 8.0 s;
+    `python -m benchmarks.run --fit`, benchmarks/RESULTS.md). On other backends, `jax.jacfwd`.
     """
     y = jnp.asarray(y)
     if jax.default_backend() != "cpu":
