@@ -90,7 +90,8 @@ def test_quick_run_targets(quick_run):
     targets = {t["name"]: t for t in on_disk["targets"]}
     assert {"hard_fwd_bwd_vs_llvmpipe", "soft_fwd_bwd_time", "soft_vs_pytorch3d_cpu",
             "soft_peak_memory", "faces_slope[hard fwd_bwd]", "coverage_slope", "compile_time",
-            "no_recompiles", "pose_fit_time"} == set(targets)
+            "no_recompiles", "pose_fit_time", "soft_fwd_bwd_over_fwd", "soft_1e-5_fwd_bwd_time",
+            "lm_step_compile", "pose_fit_warm", "pose_fit_cold", "demo_warm"} == set(targets)
     # The face series has one point (1,280 faces): no slope, no verdict.
     slope = targets.pop("faces_slope[hard fwd_bwd]")
     assert (slope["value"], slope["passed"], slope["detail"]) == (None, None, {"faces": [1280]})
