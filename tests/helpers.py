@@ -5,7 +5,10 @@ Every builder is cached, so the tests that share a problem share its compiled so
 
 import functools
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from jax.test_util import check_jvp, check_vjp
 
 import diffrast as dr
 import fitting as ft
@@ -42,6 +45,49 @@ def light_problem(size: int = 32):
     params, settings, _ = params_for(default_spec(size, "hard"), "light")
     objective = ft.Objective.create(params, [np.zeros((size, size, 3))], settings)
     return params, objective
+
+
+def check_grads_in_groups(f, args, groups, *, atol, rtol, eps):
+    """`check_grads(order=1, modes=("fwd", "rev"))` of `f` restricted to each group of
+    argument indices in turn (the other arguments held at `args`), every group through one
+    set of compiled programs.
+
+    Each group's check is exactly `check_grads(g, [args[i] for i in group], ...)` for `g` the
+    restriction of `f` (the same random directions, tolerances and finite differences), but
+    the derivatives are taken of `f` in all its arguments, with dense zero tangents outside
+    the group (and the group's part of the full cotangent), so JAX traces and XLA compiles
+    one jvp and one vjp program for all groups instead of one per group (a symbolic-zero
+    tangent would change the program).
+    """
+    args = tuple(args)
+
+    def full(values, group):
+        out = list(args)
+        for i, x in zip(group, values):
+            out[i] = x
+        return tuple(out)
+
+    for group in groups:
+        group = tuple(group)
+
+        def sub(*values, group=group):
+            return f(*full(values, group))
+
+        def sub_jvp(primals, tangents, group=group):
+            dense = list(jnp.zeros_like(a) for a in args)
+            for i, t in zip(group, tangents):
+                dense[i] = t
+            return jax.jvp(f, full(primals, group), tuple(dense))
+
+        def sub_vjp(*values, group=group):
+            out, vjp = jax.vjp(f, *full(values, group))
+            return out, lambda ct: tuple(vjp(ct)[i] for i in group)
+
+        sub_args = tuple(args[i] for i in group)
+        check_jvp(sub, sub_jvp, sub_args, atol=atol, rtol=rtol, eps=eps,
+                  err_msg=f"JVP of arguments {group}")
+        check_vjp(sub, sub_vjp, sub_args, atol=atol, rtol=rtol, eps=eps,
+                  err_msg=f"VJP of arguments {group}")
 
 
 def textured_cube(size_px: int = 8, seed: int = 0) -> dr.Mesh:

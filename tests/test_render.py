@@ -8,13 +8,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.test_util import check_grads
 
 import diffrast as dr
 from diffrast import transforms as tf
+from helpers import check_grads_in_groups
 
 W = H = 14
-SOFT = dict(mode="soft", sigma=2e-3, gamma=5e-2)
+# One static capacity for every soft 14x14 render below (the planned one would differ from
+# scene to scene): the gradient, Jacobian, vmap and retrace tests share compiled programs.
+SOFT = dict(mode="soft", sigma=2e-3, gamma=5e-2, capacity=8192)
 
 
 def _lights(light_pos, light_dir, intensity):
@@ -53,70 +55,101 @@ def _image(scene, shading="phong", **kw):
     return jnp.concatenate([out.rgb.reshape(-1), out.alpha.reshape(-1)])
 
 
-TOL = dict(order=1, modes=("fwd", "rev"), atol=2e-5, rtol=2e-5, eps=1e-6)
+TOL = dict(atol=2e-5, rtol=2e-5, eps=1e-6)
+
+# Every float input of the scene above, at the values `_scene` defaults to: the geometric
+# ones (mesh vertices, pose, camera), then the lights and the material. Strongly typed
+# float64 (`jnp.array(0.3)` is weakly typed, `x + eps·t` is not: two compiled programs).
+INPUTS = {name: jnp.asarray(value, jnp.float64) for name, value in dict(
+    vertices=dr.icosphere(1, radius=0.8).vertices, rotvec=[0.1, 0.5, -0.2],
+    translation=[0.05, -0.03, 0.1], eye=[0.3, 0.4, 3.0], target=[0.05, -0.02, 0.0], fov=42.0,
+    light_pos=[1.5, 1.8, 2.2], light_dir=[-0.3, 0.5, 0.8], intensity=0.9,
+    color=[0.7, 0.5, 0.3], ka=0.3, kd=0.6, ks=0.3, shininess=10.0).items()}
+GEOMETRY = range(6)  # vertices, rotvec, translation, eye, target, fov
+LIGHTS_AND_MATERIAL = range(6, 14)
 
 
-def test_gradients_vertices_pose_and_camera():
-    """One check over all geometric inputs (random directions in the joint space: an error in
-    any one input's derivative shows; one set of compiled programs instead of two)."""
-    v0 = dr.icosphere(1, radius=0.8).vertices.astype(jnp.float64)
+def _render_every_input(shading, specular):
+    """The soft render as a function of every entry of INPUTS, in order."""
 
-    def f(vertices, rotvec, translation, eye, target, fov):
-        return _image(_scene(vertices=vertices, rotvec=rotvec, translation=translation, eye=eye,
-                             target=target, fov=fov))
-
-    check_grads(f, (v0, jnp.array([0.1, 0.5, -0.2]), jnp.array([0.05, -0.03, 0.1]),
-                    jnp.array([0.3, 0.4, 3.0]), jnp.array([0.05, -0.02, 0.0]), jnp.array(42.0)),
-                **TOL)
-
-
-@pytest.mark.parametrize("shading,specular", [("phong", "blinn"), ("gouraud", "phong"),
-                                              ("flat", "blinn")])
-def test_gradients_lights_and_materials(shading, specular):
-    def f(light_pos, light_dir, intensity, color, ka, kd, ks, shininess):
+    def f(vertices, rotvec, translation, eye, target, fov, light_pos, light_dir, intensity,
+          color, ka, kd, ks, shininess):
         mat = dr.Material(color=color, ka=ka, kd=kd, ks=ks, shininess=shininess,
                           specular=specular)
-        scene = _scene(light_pos=light_pos, light_dir=light_dir, intensity=intensity,
-                       material=mat)
-        return _image(scene, shading=shading)
+        scene = _scene(vertices=vertices, rotvec=rotvec, translation=translation, eye=eye,
+                       target=target, fov=fov, light_pos=light_pos, light_dir=light_dir,
+                       intensity=intensity, material=mat)
+        return dr.render(scene, dr.RenderSettings(shading=shading, **SOFT))
 
-    args = (jnp.array([1.5, 1.8, 2.2]), jnp.array([-0.3, 0.5, 0.8]), jnp.array(0.9),
-            jnp.array([0.7, 0.5, 0.3]), jnp.array(0.3), jnp.array(0.6), jnp.array(0.3),
-            jnp.array(10.0))
-    check_grads(f, args, **TOL)
+    return f
+
+
+def _every_input(shading, specular):
+    """The soft image (rgb and alpha) as a function of every entry of INPUTS, in order."""
+    render = _render_every_input(shading, specular)
+
+    def f(*inputs):
+        out = render(*inputs)
+        return jnp.concatenate([out.rgb.reshape(-1), out.alpha.reshape(-1)])
+
+    return f
+
+
+@pytest.mark.parametrize("shading,specular", [
+    ("phong", "blinn"),
+    pytest.param("gouraud", "phong", marks=pytest.mark.slow),
+    pytest.param("flat", "blinn", marks=pytest.mark.slow)])
+def test_gradients_geometry_lights_and_materials(shading, specular):
+    """Two checks, fwd and rev against finite differences: the geometric inputs (vertices,
+    pose and camera; random directions in their joint space, so an error in any one input's
+    derivative shows), then the lights and the material, both through one set of compiled
+    programs (`helpers.check_grads_in_groups`)."""
+    check_grads_in_groups(_every_input(shading, specular), tuple(INPUTS.values()),
+                          [GEOMETRY, LIGHTS_AND_MATERIAL], **TOL)
 
 
 def test_gradient_scene_graph_node_angle():
-    """Render a scene graph (a wheel rotated about its own centre inside a translated frame)."""
-    wheel = dr.torus(major_radius=0.6, minor_radius=0.2, major_segments=10, minor_segments=6)
-    wheel = dr.Mesh(vertices=wheel.vertices.astype(jnp.float64), faces=wheel.faces)
+    """Render a scene graph (an ellipsoid rotated about a pivot inside a translated frame).
 
-    def f(angle, position):
+    The ellipsoid is the icosphere of the test above, scaled: the render runs through the
+    compiled programs of `test_gradients_geometry_lights_and_materials[phong-blinn]`."""
+    base = dr.icosphere(1, radius=0.8)
+    wheel = dr.Mesh(vertices=(base.vertices * jnp.array([0.75, 0.5, 0.3])).astype(jnp.float64),
+                    faces=base.faces)
+    others = dict(INPUTS, rotvec=jnp.array([0.6, 0.0, 0.0]), translation=jnp.zeros(3))
+    del others["vertices"]
+    render = _every_input("phong", "blinn")
+
+    def f(angle, position, *rest):
         child = dr.Node(name="wheel", transform=dr.NodeTransform(
             rotation=jnp.array([0.0, 0.0, 1.0]) * angle, pivot=jnp.array([0.2, 0.0, 0.0])),
             mesh=wheel, children=())
         root = dr.Node(name="bike", transform=dr.NodeTransform(translation=position),
                        mesh=None, children=(child,))
         mesh = dr.flatten(root)
-        scene = _scene(mesh=dr.Mesh(vertices=mesh.vertices, faces=mesh.faces),
-                       rotvec=jnp.array([0.6, 0.0, 0.0]), translation=jnp.zeros(3))
-        return _image(scene)
+        assert mesh.faces.shape == base.faces.shape
+        return render(mesh.vertices, *rest)
 
-    check_grads(f, (jnp.array(0.3), jnp.array([0.1, 0.0, 0.0])), **TOL)
+    check_grads_in_groups(f, (jnp.array(0.3), jnp.array([0.1, 0.0, 0.0]),
+                              *others.values()), [(0, 1)], **TOL)
 
 
 def test_jacfwd_equals_jacrev():
-    def f(params):
-        scene = _scene(rotvec=params[:3], translation=params[3:])
-        out = dr.render(scene, dr.RenderSettings(**SOFT, capacity=8192))
-        return jnp.mean(out.rgb, axis=-1).reshape(-1)  # W·H outputs keep jacrev cheap
+    """The whole Jacobian of the image in every input, forward and reverse mode (jacrev
+    linearises as the rev check of test_gradients_geometry_lights_and_materials[phong-blinn]
+    does: one compiled program fewer than over a subset of the inputs)."""
+    render = _render_every_input("phong", "blinn")
 
-    x = jnp.array([0.1, 0.5, -0.2, 0.05, -0.03, 0.1])
-    jf = jax.jacfwd(f)(x)
-    jr = jax.jacrev(f)(x)
-    assert jf.shape == (W * H, 6)
-    assert float(jnp.abs(jf).max()) > 1e-3
-    np.testing.assert_allclose(jf, jr, atol=1e-10, rtol=1e-8)
+    def f(*inputs):
+        return jnp.mean(render(*inputs).rgb, axis=-1).reshape(-1)  # W·H outputs: cheap jacrev
+
+    argnums = tuple(range(len(INPUTS)))
+    jf = jax.jacfwd(f, argnums=argnums)(*INPUTS.values())
+    jr = jax.jacrev(f, argnums=argnums)(*INPUTS.values())
+    for name, x, a, b in zip(INPUTS, INPUTS.values(), jf, jr):
+        assert a.shape == (W * H, *x.shape), name
+        assert float(jnp.abs(a).max()) > 1e-3, name  # every input changes the image
+        np.testing.assert_allclose(a, b, atol=1e-10, rtol=1e-8, err_msg=name)
 
 
 def test_soft_tends_to_hard():
@@ -131,6 +164,7 @@ def test_soft_tends_to_hard():
     assert psnr >= 40, f"PSNR {psnr:.1f} dB"
 
 
+@pytest.mark.slow
 def test_near_plane_crossing_values_and_gradients_are_finite():
     quad = jnp.array([[-2.0, -0.5, 2.0], [2.0, -0.5, 2.0], [2.0, -0.5, -6.0], [-2.0, -0.5, -6.0]])
     faces = jnp.array([[0, 1, 2], [0, 2, 3]])
@@ -155,12 +189,10 @@ def test_vmap_over_cameras_lights_and_materials():
     eyes = jnp.array([[0.3, 0.4, 3.0], [-0.5, 0.2, 2.8], [0.0, 1.0, 2.5]])
     kds = jnp.array([0.2, 0.5, 0.8])
     lps = jnp.array([[1.5, 1.8, 2.2], [-1.0, 2.0, 1.0], [0.0, 0.0, 3.0]])
-    settings = dr.RenderSettings(**SOFT, capacity=16384)
+    render = _render_every_input("phong", "blinn")  # the programs of the gradient checks
 
     def one(eye, kd, lp):
-        mat = dr.Material(color=jnp.array([0.7, 0.5, 0.3]), ka=0.3, kd=kd, ks=0.3,
-                          shininess=10.0)
-        return dr.render(_scene(eye=eye, light_pos=lp, material=mat), settings).rgb
+        return render(**dict(INPUTS, eye=eye, kd=kd, light_pos=lp)).rgb
 
     batched = jax.vmap(one)(eyes, kds, lps)
     for i in range(3):
@@ -176,7 +208,7 @@ def test_changing_sigma_gamma_lights_material_does_not_retrace():
         return dr.render(scene, settings).rgb
 
     base = _scene()
-    s1 = dr.RenderSettings(**SOFT, capacity=8192)
+    s1 = dr.RenderSettings(**SOFT)
     f(base, s1)
     s2 = dr.RenderSettings(mode="soft", sigma=5e-3, gamma=1e-2, capacity=8192)
     other = _scene(light_pos=jnp.array([0.0, 2.0, 1.0]), intensity=jnp.array(0.4),
@@ -185,6 +217,7 @@ def test_changing_sigma_gamma_lights_material_does_not_retrace():
     assert len(traces) == 1
 
 
+@pytest.mark.slow
 def test_scales_80k_faces_soft_with_gradients_under_1gb():
     """Compile-time memory analysis of a 81,920-face soft render + vertex gradient at 256²."""
     mesh = dr.icosphere(6)
