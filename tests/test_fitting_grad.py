@@ -58,9 +58,7 @@ def test_residual_function_gradients_soft_mode(tiny):
 
 def test_lsq_fn_has_the_same_linearisation(tiny):
     objective, y = tiny
-    # The custom JVP does not depend on the render mode: hard mode compiles faster.
-    objective = ft.Objective.create(objective.params, objective.targets,
-                                    dr.RenderSettings(mode="hard", shading="phong"))
+    # The soft objective of the check above: the residual_fn jvp compiled there is reused.
     t = jnp.asarray(np.random.default_rng(1).standard_normal(y.shape))
     (r1, _), (t1, _) = jax.jvp(lambda y: ft.objective.lsq_fn(y, objective), (y,), (t,))
     (r2, _), (t2, _) = jax.jvp(lambda y: ft.residual_fn(y, objective), (y,), (t,))

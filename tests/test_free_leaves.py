@@ -62,11 +62,16 @@ def _target(scene, settings):
 
 def _residuals(scene, free, settings):
     params = ft.Params.create(scene, free)
-    objective = ft.Objective.create(params, [_target(scene, settings)], settings, fade=True)
+    image = np.zeros((scene.camera.height, scene.camera.width, 3))
+    objective = ft.Objective.create(params, [image], settings, fade=True)
+    # The target rendered with the objective's planned capacity: the same compiled program
+    # as the residuals' renders.
+    objective = objective.with_targets([_target(scene, objective.settings)])
     return params, lambda y: ft.residual_fn(y, objective)[0]
 
 
-@pytest.mark.parametrize("name", ["fov_y+light colour+texture", "K"])
+@pytest.mark.parametrize("name", ["fov_y+light colour+texture",
+                                  pytest.param("K", marks=pytest.mark.slow)])
 def test_gradients_match_finite_differences(name):
     if name == "K":
         scene, free = _opencv_scene(), [FREE["K"], ft.Free(lambda s: s.camera.principal)]
@@ -74,10 +79,16 @@ def test_gradients_match_finite_differences(name):
         scene, free = _scene(), [FREE["fov_y"], FREE["light colour"], FREE["texture"]]
     params, f = _residuals(scene, free, SOFT)
     y = jnp.asarray(np.random.default_rng(0).normal(0, 0.02, params.size))
-    J = jax.jacfwd(f)(y)
-    for sl in params.leaf_slices().values():  # every free leaf changes the image
-        assert float(jnp.abs(J[:, sl]).sum()) > 0
     check_grads(f, (y,), order=1, modes=("fwd", "rev"), atol=2e-5, rtol=2e-5, eps=1e-6)
+    # Every free leaf changes the image: J[:, leaf] t ≠ 0 for a random t inside the leaf
+    # (for almost every t exactly when J[:, leaf] ≠ 0), through the jvp program compiled
+    # above (a jacfwd would compile a batched one).
+    rng = np.random.default_rng(1)
+    for name, sl in params.leaf_slices().items():
+        t = np.zeros(params.size)
+        t[sl] = rng.standard_normal(sl.stop - sl.start)
+        _, image_t = jax.jvp(f, (y,), (jnp.asarray(t),))
+        assert float(jnp.abs(image_t).sum()) > 0, name
 
 
 def _perturbed(scene, name):
@@ -94,6 +105,7 @@ def _perturbed(scene, name):
         scene.camera, focal=jnp.array([19.0, 25.0])))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(FREE))
 def test_recovery_from_python(name):
     true = _opencv_scene() if name == "K" else _scene()
@@ -142,6 +154,7 @@ def _fit(tmp_path, capsys, initial, target, free, *extra):
     return out, json.loads((out / "result.json").read_text())
 
 
+@pytest.mark.slow
 def test_fov_y_and_light_colour_from_the_command_line(tmp_path, capsys):
     _target_png(_spec(), tmp_path / "target.png")
     initial = _spec(fov_y=46.0, color=(0.5, 0.5, 0.5))
@@ -157,6 +170,7 @@ def test_fov_y_and_light_colour_from_the_command_line(tmp_path, capsys):
     assert fitted.lights[1].color == pytest.approx(tuple(color["value"]))
 
 
+@pytest.mark.slow
 def test_texture_from_the_command_line(tmp_path, capsys):
     true_mesh = textured_cube(4)
     dr.save_mesh(true_mesh, tmp_path / "true.obj")
