@@ -1,9 +1,15 @@
 """The bad-input table of docs/BAD_INPUT.md, one test per CLI row, run as a user would.
 
-Each row runs ``python -m fitting.app ...`` (the ``diffrast`` command) in a subprocess (an
-8x8 image at most, so no row compiles much) and checks the exit code, that stderr is exactly
-one line ``diffrast: error: ...`` (the text in the table) without a traceback, and that
-nothing is left behind: no output file, no hidden temporary file. Rows of the table that are
+Each row runs the ``diffrast`` command (``python -m fitting.app ...``) in a process of its own
+(an 8x8 image at most, so no row compiles much) and checks the exit code, that stderr is
+exactly one line ``diffrast: error: ...`` (the text in the table) without a traceback, and
+that nothing is left behind: no output file, no hidden temporary file. So that the rows do not
+each pay Python's and JAX's imports (seconds per row), one server process per test worker does
+the imports of ``python -m fitting.app`` once (JAX not yet initialised, one thread), checks
+that they printed nothing, and forks a fresh child per row, which runs ``fitting.app`` as
+``__main__`` in the row's folder with its own stdin, stdout and stderr and exits as the command
+would; `test_cli_row_as_a_separate_process` runs rows through a real ``python -m
+fitting.app`` too, with the same checks. Rows of the table that are
 about the Python API name the existing test that checks them; `test_table_names_every_row`
 keeps the table and this file in step.
 """
@@ -13,7 +19,10 @@ from __future__ import annotations
 import io
 import os
 import pathlib
+import json
 import re
+import select
+import signal
 import subprocess
 import sys
 
@@ -235,19 +244,96 @@ def _all_files(folder: pathlib.Path) -> set[str]:
     return {str(p.relative_to(folder)) for p in folder.rglob("*")}
 
 
+def _env() -> dict:
+    return dict(os.environ, PYTHONPATH=str(pathlib.Path(diffrast.__file__).parents[1]),
+                JAX_PLATFORMS="cpu")
+
+
 def run_cli(args: list[str], cwd: pathlib.Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(pathlib.Path(diffrast.__file__).parents[1]),
-               JAX_PLATFORMS="cpu")
+    """`python -m fitting.app ARGS` in `cwd`, a real process of its own."""
     return subprocess.run([sys.executable, "-m", "fitting.app", *args], capture_output=True,
-                          text=True, env=env, cwd=cwd, timeout=120)
+                          text=True, env=_env(), cwd=cwd, timeout=120)
 
 
-@pytest.mark.parametrize("row", CLI_ROWS)
-def test_cli_row(tmp_path, row):
+# The fork server: the imports of `python -m fitting.app` (fitting/app/__main__.py), then one
+# forked child per request line {"argv", "cwd", "stdout", "stderr"}; the answer is the
+# child's wait status. The child leaves the loop and runs the command at the top level, so
+# it exits through the interpreter exactly as `python -m fitting.app` does.
+SERVER = r"""
+import json, os, sys
+from fitting.app.cli import run  # noqa: F401  (what fitting/app/__main__.py imports)
+print("ready", flush=True)
+request = None
+for line in sys.stdin:
+    request = json.loads(line)
+    pid = os.fork()
+    if pid == 0:
+        break
+    request = None
+    print(json.dumps(os.waitpid(pid, 0)[1]), flush=True)
+if request is None:
+    raise SystemExit(0)
+os.chdir(request["cwd"])
+for fd, path, flags in ((0, os.devnull, os.O_RDONLY),
+                        (1, request["stdout"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
+                        (2, request["stderr"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC)):
+    new = os.open(path, flags, 0o600)
+    os.dup2(new, fd)
+    os.close(new)
+sys.argv = ["fitting.app", *request["argv"]]
+import runpy
+runpy.run_module("fitting.app", run_name="__main__", alter_sys=True)
+"""
+
+
+class _ForkServer:
+    def __init__(self, folder: pathlib.Path):
+        self.folder = folder
+        self.count = 0
+        self.log = folder / "server.err"
+        with open(self.log, "w") as err:
+            self.proc = subprocess.Popen([sys.executable, "-c", SERVER], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, stderr=err, text=True,
+                                         env=_env(), cwd=folder, start_new_session=True)
+        assert self._answer(120) == "ready"
+        # Whatever the imports print would be on every row's stderr in a real process.
+        assert self.log.read_text() == "", self.log.read_text()
+
+    def _answer(self, timeout: float) -> str:
+        ready, _, _ = select.select([self.proc.stdout], [], [], timeout)
+        if not ready:
+            self.close()
+            raise subprocess.TimeoutExpired("fork server", timeout)
+        return self.proc.stdout.readline().strip()
+
+    def run(self, args: list[str], cwd: pathlib.Path) -> subprocess.CompletedProcess:
+        self.count += 1
+        out, err = (self.folder / f"{self.count}.{name}" for name in ("out", "err"))
+        request = dict(argv=args, cwd=str(cwd), stdout=str(out), stderr=str(err))
+        self.proc.stdin.write(json.dumps(request) + "\n")
+        self.proc.stdin.flush()
+        status = int(self._answer(120))
+        return subprocess.CompletedProcess(args, os.waitstatus_to_exitcode(status),
+                                           out.read_text(), err.read_text())
+
+    def close(self):
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait()
+
+
+@pytest.fixture(scope="module")
+def fork_server(tmp_path_factory):
+    server = _ForkServer(tmp_path_factory.mktemp("fork_server"))
+    yield server
+    server.close()
+
+
+def _check_row(row, tmp_path, run):
     files, argv, code, expected = CLI_ROWS[row]
     _write(tmp_path, files)
     before = _all_files(tmp_path)
-    result = run_cli([a.format(tmp=tmp_path) for a in argv], cwd=tmp_path)
+    result = run([a.format(tmp=tmp_path) for a in argv], cwd=tmp_path)
     assert result.returncode == code, result.stderr
     assert "Traceback" not in result.stderr
     if code == 0:
@@ -264,6 +350,18 @@ def test_cli_row(tmp_path, row):
     else:
         assert lines[0] == expected
     assert _all_files(tmp_path) == before  # no output, no hidden temporary file
+
+
+@pytest.mark.parametrize("row", CLI_ROWS)
+def test_cli_row(tmp_path, fork_server, row):
+    _check_row(row, tmp_path, fork_server.run)
+
+
+@pytest.mark.parametrize("row", ["unknown-key", pytest.param("obj-quad",
+                                                             marks=pytest.mark.slow)])
+def test_cli_row_as_a_separate_process(tmp_path, row):
+    """Rows through a real `python -m fitting.app` (the fork server's shortcut aside)."""
+    _check_row(row, tmp_path, run_cli)
 
 
 def test_table_names_every_row():
