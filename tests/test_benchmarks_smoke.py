@@ -46,6 +46,7 @@ def quick_run(tmp_path_factory):
     return results, json.loads(out.read_text()), md
 
 
+@pytest.mark.slow
 def test_quick_run_json_structure(quick_run):
     results, on_disk, _ = quick_run
     assert on_disk["schema"] == bench.SCHEMA == results["schema"]
@@ -74,6 +75,7 @@ def test_quick_run_json_structure(quick_run):
         assert d["rss_method"] in RSS_METHODS, d["rss_method"]
 
 
+@pytest.mark.slow
 def test_quick_run_llvmpipe_side_by_side(quick_run):
     _, on_disk, _ = quick_run
     if not on_disk["llvmpipe"]["enabled"]:
@@ -85,6 +87,7 @@ def test_quick_run_llvmpipe_side_by_side(quick_run):
     assert case["agreement_vs_llvmpipe"]["coverage_agreement"] > 0.99
 
 
+@pytest.mark.slow
 def test_quick_run_targets(quick_run):
     _, on_disk, _ = quick_run
     targets = {t["name"]: t for t in on_disk["targets"]}
@@ -109,6 +112,7 @@ def test_quick_run_targets(quick_run):
                                                    case["fwd_bwd"]["compile_s"])
 
 
+@pytest.mark.slow
 def test_quick_run_markdown(quick_run, tmp_path):
     _, _, md = quick_run
     text = md.read_text()

@@ -407,6 +407,7 @@ cli.run()
 """
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_compilation_exits_130_without_a_crash(tmp_path):
     # A KeyboardInterrupt raised inside XLA used to end in a traceback and a segfault; the
     # first Ctrl-C is now deferred to the next safe point (diffrast._interrupt).

@@ -12,6 +12,7 @@ EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
 NAMES = ["fit_pose", "fit_light", "fit_material", "multiview_pose", "bicycle"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_example_quick(name, tmp_path):
     env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
@@ -30,6 +31,7 @@ def test_the_fitting_examples_exist():
     assert all((EXAMPLES / f"{name}.py").is_file() for name in NAMES)
 
 
+@pytest.mark.slow
 def test_bicycle_scene_example_quick(tmp_path):
     """The lecture's bicycle scene graph example (issue 2) renders in quick mode."""
     env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))

@@ -29,6 +29,7 @@ def files(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow
 def test_fit_end_to_end(files, capsys):
     out = files / "out"
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
@@ -63,6 +64,7 @@ def test_fit_end_to_end(files, capsys):
     assert "material.ks" in stdout and str(out) in stdout
 
 
+@pytest.mark.slow
 def test_fit_writes_the_pose_back_into_transform(files, tmp_path):
     out = tmp_path / "pose"
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
@@ -108,6 +110,7 @@ def test_missing_target_and_camera_files(files, tmp_path, capsys):
     assert code == 2 and "cam.toml" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, tmp_path):
     # As a user would: `diffrast fit` in a subprocess, SIGINT once a few steps are done.
     import os
@@ -153,6 +156,7 @@ cli.run()
 """
 
 
+@pytest.mark.slow
 def test_a_fit_killed_while_writing_leaves_no_partial_outputs(files, tmp_path, capsys):
     import os
     import subprocess

@@ -17,6 +17,8 @@ import fitting as ft
 from helpers import params_for
 from diffrast import scene_file as sf
 
+pytestmark = pytest.mark.slow  # end-to-end fits (the solvers' own checks: test_fitting_solvers)
+
 SIZE = 48
 OBJECT_SIZE = 1.9  # the default object's diameter
 FREE = "pose,light[1].position,material"

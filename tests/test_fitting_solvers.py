@@ -43,7 +43,8 @@ def test_lm_recovers_light_position_and_material_in_hard_mode(problem):
 
 
 @pytest.mark.parametrize("solver, steps, factor", [
-    ("gn", 8, 1e-4), ("dogleg", 10, 1e-4), ("bfgs", 25, 0.2), ("adam", 30, 0.5)])
+    ("gn", 8, 1e-4), *(pytest.param(*case, marks=pytest.mark.slow) for case in [
+        ("dogleg", 10, 1e-4), ("bfgs", 25, 0.2), ("adam", 30, 0.5)])])
 def test_every_solver_reduces_the_loss(problem, solver, steps, factor):
     _, objective, y_init, _ = problem
     result = ft.fit_objective(objective, solver=ft.make_solver(solver, learning_rate=0.05),
@@ -54,6 +55,7 @@ def test_every_solver_reduces_the_loss(problem, solver, steps, factor):
     assert result.loss < factor * result.initial_loss, result.losses
 
 
+@pytest.mark.slow
 def test_huber_resists_outliers(problem):
     params, objective, _, target = problem
     rng = np.random.default_rng(0)
@@ -73,6 +75,7 @@ def test_huber_resists_outliers(problem):
     assert error(huber) < 0.5 * error(objective.with_targets([corrupted]))
 
 
+@pytest.mark.slow
 def test_multistart_keeps_the_best_start(problem):
     params, objective, y_init, _ = problem
     rng = np.random.default_rng(0)
@@ -87,6 +90,7 @@ def test_multistart_keeps_the_best_start(problem):
     assert result.initial_loss == pytest.approx(0.0, abs=1e-20)
 
 
+@pytest.mark.slow
 def test_random_starts_are_seeded(problem):
     _, objective, y_init, _ = problem
     a = ft.fit_objective(objective, starts=2, seed=5, start_steps=1, steps=1, y0=y_init,
@@ -103,6 +107,7 @@ def test_solver_names_are_validated():
         ft.make_solver("adam", learning_rate=0.0)
 
 
+@pytest.mark.slow
 def test_per_vertex_colours_with_adam(tmp_path):
     spec = sf.SceneSpec(mesh=sf.MeshSpec(builtin="icosphere", subdivisions=1),
                         camera=sf.CameraSpec(eye=(0.0, 0.5, 3.0), width=20, height=20),

@@ -209,6 +209,7 @@ def test_values_and_gradients_are_finite_long(mode, shading):
     run()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHILD, reason="this is the fresh process")
 def test_fuzz_and_long_fuzz_in_a_fresh_process():
     env = dict(os.environ, DIFFRAST_FUZZ_CHILD="1")
