@@ -62,8 +62,8 @@ def test_the_driver_stops_on_a_non_finite_loss(problem):
     params, objective, _ = problem
     bad = objective.with_targets([np.full(np.shape(objective.targets[0].rgb), np.nan,
                                           np.float32)])
-    run = driver.run(bad, ft.solvers.make_solver("lm"), np.zeros(params.size), max_steps=5,
-                     progress=False, frame_every=0)
+    run = driver.run(bad, ft.make_solver("lm", rtol=1e-10, atol=1e-12),  # as in _fit
+                     np.zeros(params.size), max_steps=5, progress=False, frame_every=0)
     assert run.stopped == "nan" and run.losses == [] and run.steps == 1
     np.testing.assert_array_equal(run.y, np.zeros(params.size))  # nothing better was seen
 

@@ -70,6 +70,16 @@ def test_face_ids_match_naive_zbuffer(cull):
     np.testing.assert_array_equal(np.asarray(out.alpha) > 0, ref >= 0)
 
 
+# The one- and two-triangle scenes below are all SIZE x SIZE with a fixed capacity, so that
+# they share a few compiled programs (one per mode, culling and face count).
+SIZE = 16
+FLAT_CAPACITY = 1024
+
+
+def _hard(**kw):
+    return dr.RenderSettings(mode="hard", capacity=FLAT_CAPACITY, **kw)
+
+
 def _ortho(width, height, span=None):
     span = float(height) if span is None else span
     return dr.Camera.orthographic_look_at(jnp.array([0.0, 0.0, 5.0]), jnp.zeros(3),
@@ -84,12 +94,12 @@ def _flat_scene(vertices, faces, camera):
 
 def test_pixel_centre_convention_and_top_row_first():
     # Orthographic camera with 1 world unit per pixel, world origin at the image centre.
-    w, h = 8, 6
+    w = h = SIZE
     cam = _ortho(w, h)
-    # Window pixel centre of image (row 1, col 5): x = 5.5 - 4, y = (6 - 1 - 0.5) - 3 = 1.5.
+    # Window pixel centre of image (row 1, col 5): x = 5.5 - w/2, y = (h - 1 - 0.5) - h/2.
     cx, cy = 5.5 - w / 2, (h - 1 - 0.5) - h / 2
     tri = np.array([[cx - 0.3, cy - 0.2, 0], [cx + 0.3, cy - 0.2, 0], [cx, cy + 0.3, 0]])
-    out = dr.render(_flat_scene(tri, [[0, 1, 2]], cam), dr.RenderSettings(mode="hard"))
+    out = dr.render(_flat_scene(tri, [[0, 1, 2]], cam), _hard())
     covered = np.argwhere(np.asarray(out.alpha) > 0)
     assert covered.tolist() == [[1, 5]]
     # An up-facing point (y > 0 in the world) appears in the top half of the image.
@@ -97,13 +107,14 @@ def test_pixel_centre_convention_and_top_row_first():
 
 
 def test_shared_edges_are_drawn_exactly_once():
-    # A square split along a diagonal that passes exactly through pixel centres.
-    w = h = 8
+    # A square split along a diagonal that passes exactly through pixel centres (both faces
+    # face the camera; culling off, as in the near-plane test: one compiled program).
+    w = h = SIZE
     cam = _ortho(w, h)
     sq = np.array([[-2.2, -2.2, 0], [1.8, -2.2, 0], [1.8, 1.8, 0], [-2.2, 1.8, 0]])
     faces = [[0, 1, 2], [0, 2, 3]]
     scene = _flat_scene(sq, faces, cam)
-    out = dr.render(scene, dr.RenderSettings(mode="hard"))
+    out = dr.render(scene, _hard(cull_backfaces=False))
     face = np.asarray(out.face)
     # Pixel centres inside the square: cols/rows with centre in (-2.2, 1.8).
     inside = np.zeros((h, w), bool)
@@ -118,7 +129,7 @@ def test_shared_edges_are_drawn_exactly_once():
     # Each centre on the diagonal belongs to exactly one of the two faces; with the two faces
     # drawn in either order the coverage is the same (no gaps, no double draw).
     flipped = _flat_scene(sq, faces[::-1], cam)
-    out2 = dr.render(flipped, dr.RenderSettings(mode="hard"))
+    out2 = dr.render(flipped, _hard(cull_backfaces=False))
     np.testing.assert_array_equal(np.asarray(out2.face) >= 0, inside)
     for r, c in diagonal:
         assert face[r, c] == 1 - np.asarray(out2.face)[r, c]
@@ -131,33 +142,33 @@ def test_backface_culling_is_the_lecture_condition():
     for eye, expect in [((0.0, 0.0, 3.0), True), ((0.0, 0.0, -3.0), False)]:
         vp = tri.mean(axis=0) - np.asarray(eye)  # view direction to the face
         assert (vp @ n > 0) == (not expect)
-        cam = dr.Camera.look_at(jnp.asarray(eye), jnp.zeros(3), width=16, height=16)
-        out = dr.render(_flat_scene(tri, [[0, 1, 2]], cam), dr.RenderSettings(mode="hard"))
+        cam = dr.Camera.look_at(jnp.asarray(eye), jnp.zeros(3), width=SIZE, height=SIZE)
+        out = dr.render(_flat_scene(tri, [[0, 1, 2]], cam), _hard())
         assert (float(out.alpha.sum()) > 0) == expect
-        out = dr.render(_flat_scene(tri, [[0, 1, 2]], cam),
-                        dr.RenderSettings(mode="hard", cull_backfaces=False))
+        out = dr.render(_flat_scene(tri, [[0, 1, 2]], cam), _hard(cull_backfaces=False))
         assert float(out.alpha.sum()) > 0
 
 
 def test_faces_outside_the_frustum_cost_nothing():
     tri = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]])
-    cam = dr.Camera.look_at(jnp.array([0.0, 0.0, 3.0]), jnp.zeros(3), width=16, height=16,
-                            far=10.0)
+    cam = dr.Camera.look_at(jnp.array([0.0, 0.0, 3.0]), jnp.zeros(3), width=SIZE,
+                            height=SIZE, far=10.0)
     for shift in ([0, 0, 5.0], [0, 0, -20.0], [30.0, 0, 0], [0, -30.0, 0]):
         scene = _flat_scene(tri + np.asarray(shift), [[0, 1, 2]], cam)
         for mode in ("hard", "soft"):
-            out = dr.render(scene, dr.RenderSettings(mode=mode, cull_backfaces=False))
+            out = dr.render(scene, dr.RenderSettings(mode=mode, cull_backfaces=False,
+                                                     capacity=FLAT_CAPACITY))
             assert float(out.fragments_needed) == 0
             assert float(out.alpha.sum()) == 0
 
 
 def test_overflow_is_an_error_or_a_flag():
-    scene = _scene(dr.icosphere(2), width=64, height=64)
+    scene = _scene(_two_spheres())  # the planned render is test_face_ids_match_naive_zbuffer's
     needed = float(dr.render(scene, dr.RenderSettings(mode="hard")).fragments_needed)
-    assert needed > 1024
+    assert needed > 256
     with pytest.raises(Exception, match="plan_capacity"):
-        dr.render(scene, dr.RenderSettings(mode="hard", capacity=1024)).rgb.block_until_ready()
-    out = dr.render(scene, dr.RenderSettings(mode="hard", capacity=1024, on_overflow="flag"))
+        dr.render(scene, dr.RenderSettings(mode="hard", capacity=256)).rgb.block_until_ready()
+    out = dr.render(scene, dr.RenderSettings(mode="hard", capacity=256, on_overflow="flag"))
     assert bool(out.overflow)
     cap = dr.plan_capacity(scene, dr.RenderSettings(mode="hard"))
     assert cap >= needed
@@ -169,12 +180,12 @@ def test_near_plane_crossing_matches_ray_casting():
     # A floor quad running from in front of the camera to behind it.
     quad = np.array([[-2.0, -0.5, 2.0], [2.0, -0.5, 2.0], [2.0, -0.5, -6.0], [-2.0, -0.5, -6.0]])
     faces = [[0, 1, 2], [0, 2, 3]]
-    w, h = 24, 18
+    w = h = SIZE
     eye = np.array([0.0, 0.0, 1.0])
     cam = dr.Camera.look_at(jnp.asarray(eye), jnp.array([0.0, -0.2, -1.0]), near=0.5, far=20.0,
                             width=w, height=h)
     scene = _flat_scene(quad, faces, cam)
-    out = dr.render(scene, dr.RenderSettings(mode="hard", cull_backfaces=False))
+    out = dr.render(scene, _hard(cull_backfaces=False))
     assert np.all(np.isfinite(np.asarray(out.rgb)))
     # Ray cast: pixel centre → NDC → world ray; hit the plane y = -0.5 beyond the near plane.
     inv = np.linalg.inv(np.asarray(cam.projection @ cam.view))
