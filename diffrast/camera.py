@@ -54,6 +54,34 @@ class AbstractCamera(eqx.Module):
     chooses which are fields, and `dataclasses.replace(camera, fov_y=...)` works).
     """
 
+    @property
+    def viewer(self) -> Float[Array, "4"]:
+        """The viewer in homogeneous world coordinates, `[4]`: `(eye, 1)` for a perspective
+        camera and `(d, 0)` for an orthographic one, `d` the unit direction towards the
+        viewer (an orthographic viewer is at infinity). Shading takes the view vector
+        `E = normalize(viewer[:3] − viewer[3]·P)` from it, so orthographic highlights do not
+        depend on where the eye point is put.
+
+        It is the centre of projection: the homogeneous point that the projection maps to
+        clip `x = y = w = 0`, the null vector of rows 0, 1 and 3 of `projection` (by
+        cofactors, so any projective camera, oblique or skewed, is covered), signed so that
+        it lies behind the image plane (`E` points towards the camera), taken to world space
+        by the inverse view.
+        """
+        rows = self.projection[jnp.array([0, 1, 3])]
+        cols = [rows[:, j] for j in range(4)]
+
+        def det3(a, b, c):  # a polynomial: smooth derivatives even where it is 0
+            return jnp.dot(a, jnp.cross(b, c))
+
+        c = jnp.stack([(-1.0) ** i * det3(*(cols[:i] + cols[i + 1:])) for i in range(4)])
+        # E at a point straight ahead, p = (0, 0, −1, 1) in eye space, is (c_x, c_y, c_z + c_w).
+        c = jnp.where(c[2] + c[3] < 0, -c, c)
+        world = tf.invert_affine(self.view) @ c  # world[3] = c[3]: exactly 0 for glOrtho
+        direction = world[3] == 0
+        scale = jnp.where(direction, jnp.linalg.norm(world[:3]), world[3])
+        return world / scale
+
     def to_opencv(self):
         """`(K, R, t)` of this (perspective) camera in OpenCV's conventions."""
         p, w, h = self.projection, self.width, self.height
@@ -294,6 +322,39 @@ class OrthographicCamera(_LookAtCamera):
                  far=100.0, width: int = 256, height: int = 256):
         _look_at_fields(self, eye, target, up, "height_world", height_world, near, far, width,
                         height)
+
+    @classmethod
+    def in_pixels(cls, width: int, height: int, *, principal=None, depth=None,
+                  dtype=None) -> OrthographicCamera:
+        """An orthographic camera whose world units are pixels, in the frame photometric-stereo
+        data use (DiLiGenT): `x = col − cx` (image right), `y = −(row − cy)` (image up), `z`
+        towards the camera, which looks down −z.
+
+        **Arguments:**
+
+        - `width`, `height`: the image size in pixels (static).
+        - `principal`: `(cx, cy)`, the image point (pixel centres at integer `(col, row)`,
+          row 0 at the top) where the world origin projects; default the image centre
+          `((width − 1)/2, (height − 1)/2)`.
+        - `depth`: the eye's height above the `z = 0` plane; the clip planes keep
+          `−depth < z < depth` (default `max(width, height)`).
+        - `dtype`: the float dtype of the fields (default float32, or float64 with x64).
+
+        **Returns:** an `OrthographicCamera`; world `(col − cx, cy − row, 0)` lands on the
+        centre of pixel `(row, col)`.
+        """
+        _check_size(width, height)
+        cx, cy = ((width - 1) / 2, (height - 1) / 2) if principal is None else principal
+        depth = float(max(width, height)) if depth is None else depth
+        if not float(depth) > 0:
+            raise ValueError(f"OrthographicCamera.in_pixels(depth=...) must be > 0; got {depth}")
+        dtype = dtype or jnp.zeros(()).dtype
+        ex = jnp.asarray(width / 2 - 0.5, dtype) - jnp.asarray(cx, dtype)
+        ey = jnp.asarray(cy, dtype) + jnp.asarray(0.5 - height / 2, dtype)
+        d = jnp.asarray(depth, dtype)
+        return cls(jnp.stack([ex, ey, d]), jnp.stack([ex, ey, jnp.zeros_like(d)]),
+                   jnp.asarray([0.0, 1.0, 0.0], dtype), height_world=float(height),
+                   near=d / 2 ** 10, far=2 * d, width=width, height=height)
 
     @property
     def projection(self) -> Float[Array, "4 4"]:

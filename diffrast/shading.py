@@ -1,7 +1,9 @@
 """How light leaves a surface point: materials, lights and the Phong illumination model.
 
 With `C_obj` the material (or vertex / texture) colour and unit vectors N (normal),
-L (towards the light) and E (towards the eye), every light's RGB intensity `I = color·intensity`:
+L (towards the light) and E (towards the viewer: `normalize(eye − P)` for a perspective camera,
+the constant direction towards the camera for an orthographic one, whose viewer is at
+infinity; `camera.viewer`), every light's RGB intensity `I = color·intensity`:
 
     C = clamp( C_obj ⊙ (ka·Σ_amb I_a + Σ_l kd·I_l·max(N·L_l, 0)·att_l)
                + Σ_l ks·I_l·spec_l·att_l , 0, 1)
@@ -194,28 +196,57 @@ def check_lights(lights) -> tuple[Light, ...]:
     return lights
 
 
+def as_viewer(eye) -> Float[Array, "4"]:
+    """A viewer in homogeneous world coordinates, `[4]`: an eye point `[3]` becomes
+    `(eye, 1)`; a `[4]` array (such as `camera.viewer`) is returned as it is, `(d, 0)` being
+    a viewer at infinity in direction `d` (orthographic)."""
+    eye = as_float(eye)
+    if eye.shape == (3,):
+        return jnp.concatenate([eye, jnp.ones((1,), eye.dtype)])
+    if eye.shape != (4,):
+        raise ValueError(f"illuminate(eye=...) must be a point [3] or a homogeneous viewer "
+                         f"[4] (camera.viewer); got shape {eye.shape}")
+    return eye
+
+
+def view_vectors(points: V.Vec3, viewer: Float[Array, "4"]) -> V.Vec3:
+    """Unit vectors E from `points` towards the viewer: `normalize(viewer[:3] −
+    viewer[3]·P)` (towards the eye point, or the constant direction of an orthographic
+    viewer)."""
+    return V.normalize(V.sub(V.const(viewer[:3]), V.scale(points, viewer[3])))
+
+
 def illuminate(
     points: Float[Array, "N 3"],
     normals: Float[Array, "N 3"],
-    eye: Float[Array, "3"],
+    eye: Float[Array, "3"] | Float[Array, "4"],
     c_obj: Float[Array, "N 3"],
     material: Material,
     lights,
 ) -> Float[Array, "N 3"]:
     """The illumination model `C` above at world-space `points` (see the module docstring).
 
-    `normals` need not be unit length (they are normalised here); `eye` is the world-space
-    centre of projection. Returns clamped linear RGB, shape `[N, 3]`.
+    **Arguments:**
+
+    - `points`, `normals`, `c_obj`: `[N 3]` world positions, normals (need not be unit
+      length: they are normalised here) and object colours.
+    - `eye`: the viewer: the world-space eye point `[3]`, or a homogeneous viewer `[4]`
+      (`camera.viewer`: `(eye, 1)`, or `(direction, 0)` for an orthographic camera, whose
+      view vector is the same at every point).
+    - `material`, `lights`: a `Material` and a sequence of lights.
+
+    **Returns:** clamped linear RGB, `[N 3]`.
     """
-    return V.stack(illuminate_vec(V.unstack(points), V.unstack(normals), eye, V.unstack(c_obj),
-                                  material, lights))
+    return V.stack(illuminate_vec(V.unstack(points), V.unstack(normals), as_viewer(eye),
+                                  V.unstack(c_obj), material, lights))
 
 
-def illuminate_vec(points: V.Vec3, normals: V.Vec3, eye: Float[Array, "3"], c_obj: V.Vec3,
+def illuminate_vec(points: V.Vec3, normals: V.Vec3, viewer: Float[Array, "4"], c_obj: V.Vec3,
                    material: Material, lights) -> V.Vec3:
-    """`illuminate` on component-wise vectors (`diffrast._vec`), the form the renderer uses."""
+    """`illuminate` on component-wise vectors (`diffrast._vec`), the form the renderer uses;
+    `viewer` is homogeneous (`as_viewer`)."""
     n = V.normalize(normals)
-    e = V.normalize(V.sub(V.const(eye), points))
+    e = view_vectors(points, viewer)
     zero = jnp.zeros_like(points[0])
     ambient = jnp.zeros((3,), points[0].dtype)
     diffuse = (zero, zero, zero)

@@ -9,7 +9,7 @@ Three shading methods:
   (perspective-correct); with a texture, `C_obj` is sampled at the vertex UVs.
 * **phong** — position, normal and `C_obj` interpolated, the normal renormalised, lit per pixel.
 
-With back-face culling off, every shading point whose normal faces away from the eye is lit
+With back-face culling off, every shading point whose normal faces away from the viewer is lit
 with the normal turned towards the viewer (two-sided lighting).
 """
 
@@ -56,20 +56,20 @@ class Surface(eqx.Module):
     texture: Float[Array, "Ht Wt 3"] | None
     face_normal: PerTriangle | None
     centroid: PerTriangle | None
-    eye: Float[Array, "3"]
+    viewer: Float[Array, "4"]
     lit: Corners | PerTriangle | None
     shading: str = eqx.field(static=True)
     two_sided: bool = eqx.field(static=True)
     stacked: bool = eqx.field(static=True, default=False)  # see fragments.interpolate
 
 
-def _towards_eye(normals, points, eye):
+def _towards_eye(normals, points, viewer):
     """`_towards_eye_vec` on `[N, 3]` arrays (per-vertex / per-face inputs)."""
-    return V.stack(_towards_eye_vec(V.unstack(normals), V.unstack(points), eye))
+    return V.stack(_towards_eye_vec(V.unstack(normals), V.unstack(points), viewer))
 
 
-def _towards_eye_vec(normal: V.Vec3, point: V.Vec3, eye) -> V.Vec3:
-    facing = V.dot(normal, V.sub(V.const(eye), point))
+def _towards_eye_vec(normal: V.Vec3, point: V.Vec3, viewer) -> V.Vec3:
+    facing = V.dot(normal, V.sub(V.const(viewer[:3]), V.scale(point, viewer[3])))
     return V.where(facing < 0, V.scale(normal, -1.0), normal)
 
 
@@ -81,12 +81,12 @@ def prepare_surface(mesh, model, camera, material: Material, lights, shading: st
     faces = mesh.faces
     world = tf.transform_points(model, mesh.vertices)
     view_depth = -tf.transform_points(camera.view, world)[:, 2]
-    eye = camera.eye
+    viewer = camera.viewer
     dtype = world.dtype
     textured = mesh.texture is not None and mesh.uvs is not None
     depth_c = corner_values(tris, faces, view_depth[:, None])
     fields = dict(view_depth=depth_c, position=None, normal=None, color=None, uv=None,
-                  texture=None, face_normal=None, centroid=None, eye=eye, lit=None,
+                  texture=None, face_normal=None, centroid=None, viewer=viewer, lit=None,
                   shading=shading, two_sided=two_sided, stacked=stacked)
     if shading == "flat":
         fn = face_normals(world, faces)
@@ -97,8 +97,8 @@ def prepare_surface(mesh, model, camera, material: Material, lights, shading: st
             col = jnp.mean(mesh.colors.astype(dtype)[faces], axis=1)
         else:
             col = jnp.broadcast_to(material.color.astype(dtype), fn.shape)
-        n = _towards_eye(fn, centroid, eye) if two_sided else fn
-        fields.update(lit=per_triangle(illuminate(centroid, n, eye, col, material, lights)),
+        n = _towards_eye(fn, centroid, viewer) if two_sided else fn
+        fields.update(lit=per_triangle(illuminate(centroid, n, viewer, col, material, lights)),
                       face_normal=per_triangle(fn), centroid=per_triangle(centroid))
         return Surface(**fields)
     if mesh.normals is None:
@@ -114,8 +114,8 @@ def prepare_surface(mesh, model, camera, material: Material, lights, shading: st
             col = mesh.colors.astype(dtype)
         else:
             col = jnp.broadcast_to(material.color.astype(dtype), world.shape)
-        n = _towards_eye(normals, world, eye) if two_sided else normals
-        lit = illuminate(world, n, eye, col, material, lights)
+        n = _towards_eye(normals, world, viewer) if two_sided else normals
+        lit = illuminate(world, n, viewer, col, material, lights)
         fields.update(lit=corner_values(tris, faces, lit))
         if two_sided:
             fields.update(position=corner_values(tris, faces, world))
@@ -142,18 +142,18 @@ def shade(surface: Surface, frags: Fragments, material: Material, lights):
         normal = tuple(gather_triangle(surface.face_normal, frags))
         if surface.two_sided:
             centroid = tuple(gather_triangle(surface.centroid, frags))
-            normal = _towards_eye_vec(normal, centroid, surface.eye)
+            normal = _towards_eye_vec(normal, centroid, surface.viewer)
         return rgb, normal, depth
     normal = V.normalize(tuple(interpolate(surface.normal, frags, surface.stacked)))
     if surface.shading == "gouraud":
         rgb = tuple(interpolate(surface.lit, frags, surface.stacked))
         if surface.two_sided:
             p = tuple(interpolate(surface.position, frags, surface.stacked))
-            normal = _towards_eye_vec(normal, p, surface.eye)
+            normal = _towards_eye_vec(normal, p, surface.viewer)
         return rgb, normal, depth
     p = tuple(interpolate(surface.position, frags, surface.stacked))
     if surface.two_sided:
-        normal = _towards_eye_vec(normal, p, surface.eye)
+        normal = _towards_eye_vec(normal, p, surface.viewer)
     # Materialise the interpolated geometry: otherwise XLA:CPU fuses it into every use in
     # the lighting (per light, per channel) and recomputes it there — measured 12x slower.
     p, normal, depth = jax.lax.optimization_barrier((p, normal, depth))
@@ -164,6 +164,6 @@ def shade(surface: Surface, frags: Fragments, material: Material, lights):
         c_obj = tuple(interpolate(surface.color, frags, surface.stacked))
     else:
         c_obj = V.const(material.color.astype(depth.dtype))
-    rgb = illuminate_vec(p, normal, surface.eye, c_obj, material, lights)
+    rgb = illuminate_vec(p, normal, surface.viewer, c_obj, material, lights)
     rgb = tuple(jnp.broadcast_to(c, depth.shape) for c in rgb)
     return jax.lax.optimization_barrier((rgb, normal, depth))

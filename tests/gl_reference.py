@@ -17,7 +17,8 @@ Both implement docs/DESIGN.md exactly:
 * Front faces are counter-clockwise; face normal = normalize((v1 − v0) × (v2 − v1)) of the
   WORLD-space vertices.
 * Illumination in world space (P world position, N world normal, E = normalize(eye − P) with
-  eye = inverse(view)[:3, 3]):
+  eye = inverse(view)[:3, 3] for a perspective camera; E = inverse(view)'s +z axis, the same
+  everywhere, for an orthographic one, whose viewer is at infinity):
       C = clamp(C_obj·(ka·Σ I_a + Σ kd·I_l·max(N·L, 0)·att) + Σ ks·I_l·spec·att, 0, 1)
   spec = max(H·N, 0)^ns (blinn, H = normalize(L + E)) or max(E·R, 0)^ns (phong,
   R = 2N(N·L) − L), and spec = 0 where N·L <= 0.
@@ -84,7 +85,7 @@ _GL = {"tried": False, "ctx": None, "error": None, "programs": {}}
 
 _LIGHTING_GLSL = """
 #define MAX_LIGHTS %(max_lights)d
-uniform vec3 u_eye;
+uniform vec4 u_viewer;
 uniform int u_two_sided;
 uniform float u_ka;
 uniform float u_kd;
@@ -123,7 +124,7 @@ void light_term(vec3 N, vec3 E, vec3 L, vec3 I, float att, inout vec3 diff, inou
 
 vec3 illuminate(vec3 P, vec3 N, vec3 c_obj) {
     N = safe_normalize(N);
-    vec3 E = safe_normalize(u_eye - P);
+    vec3 E = safe_normalize(u_viewer.xyz - u_viewer.w * P);
     if (u_two_sided != 0 && dot(N, E) < 0.0) N = -N;
     vec3 amb = vec3(0.0);
     for (int i = 0; i < u_n_amb; ++i) amb += u_amb_I[i];
@@ -293,7 +294,7 @@ def _set_lighting(prog, eye, mat, lights, two_sided):
     for kind, n in (("ambient", len(amb)), ("point", len(pp)), ("directional", len(dl))):
         if n > MAX_LIGHTS:
             raise ValueError(f"render_gl supports at most {MAX_LIGHTS} {kind} lights; got {n}")
-    _set(prog, "u_eye", tuple(float(x) for x in eye))
+    _set(prog, "u_viewer", tuple(float(x) for x in eye))
     _set(prog, "u_two_sided", int(two_sided))
     _set(prog, "u_ka", mat["ka"])
     _set(prog, "u_kd", mat["kd"])
@@ -326,7 +327,7 @@ def _render_gl_here(*, vertices, faces, normals=None, colors=None, model=None, v
 
     ctx = _context()
     v, f, nrm, col, model, view, normal_matrix, eye = _prepare(
-        vertices, faces, normals, colors, model, view, material, shading)
+        vertices, faces, normals, colors, model, view, material, shading, projection)
     mat = _parse_material(material)
     proj = np.asarray(projection, np.float64).reshape(4, 4)
     width, height = int(width), int(height)

@@ -116,6 +116,9 @@ def _parse_material(material):
 def illuminate_np(points, normals, eye, c_obj, material, lights, *, two_sided=False):
     """The illumination model in float64 numpy, [N, 3] in → [N, 3] clamped RGB out.
 
+    `eye`: the eye point [3], or a homogeneous viewer [4] ((eye, 1), or (d, 0) for an
+    orthographic viewer at infinity in direction d: E = d everywhere).
+
     `normals` are normalised here. With `two_sided`, N is flipped where N·E < 0.
     """
     mat = _parse_material(material)
@@ -123,7 +126,10 @@ def illuminate_np(points, normals, eye, c_obj, material, lights, *, two_sided=Fa
     p = np.asarray(points, np.float64).reshape(-1, 3)
     n = _normalize(np.asarray(normals, np.float64).reshape(-1, 3))
     c_obj = np.broadcast_to(np.asarray(c_obj, np.float64), p.shape)
-    e = _normalize(np.asarray(eye, np.float64).reshape(1, 3) - p)
+    viewer = np.asarray(eye, np.float64).reshape(-1)
+    if viewer.shape == (3,):
+        viewer = np.append(viewer, 1.0)
+    e = _normalize(viewer[None, :3] - viewer[3] * p)
     if two_sided:
         n = np.where((np.sum(n * e, -1) < 0)[:, None], -n, n)
     diffuse = np.zeros_like(p)
@@ -152,8 +158,24 @@ def illuminate_np(points, normals, eye, c_obj, material, lights, *, two_sided=Fa
     return np.clip(c, 0.0, 1.0)
 
 
-def _prepare(vertices, faces, normals, colors, model, view, material, shading):
-    """Common input validation; returns float64 arrays and derived world quantities."""
+def viewer_np(view, projection):
+    """The homogeneous world-space viewer of a camera: (eye, 1) with eye = inverse(view)'s
+    origin for a perspective projection (last row (0, 0, −1, 0)), (d, 0) with d =
+    inverse(view)'s +z axis (towards the viewer) for an orthographic one (last row
+    (0, 0, 0, 1))."""
+    inv = np.linalg.inv(np.asarray(view, np.float64).reshape(4, 4))
+    last = np.asarray(projection, np.float64).reshape(4, 4)[3]
+    if np.allclose(last, [0, 0, 0, 1]):
+        d = inv[:3, 2]
+        return np.append(d / np.linalg.norm(d), 0.0)
+    if np.allclose(last, [0, 0, -1, 0]):
+        return np.append(inv[:3, 3], 1.0)
+    raise ValueError(f"viewer_np: not a glFrustum/glOrtho projection (last row {last})")
+
+
+def _prepare(vertices, faces, normals, colors, model, view, material, shading, projection):
+    """Common input validation; returns float64 arrays and derived world quantities
+    (`eye` is the homogeneous viewer, `viewer_np`)."""
     if shading not in SHADINGS:
         raise ValueError(f"shading must be one of {SHADINGS}; got {shading!r}")
     v = np.asarray(vertices, np.float64).reshape(-1, 3)
@@ -174,7 +196,7 @@ def _prepare(vertices, faces, normals, colors, model, view, material, shading):
     model = np.eye(4) if model is None else np.asarray(model, np.float64).reshape(4, 4)
     view = np.asarray(view, np.float64).reshape(4, 4)
     normal_matrix = np.linalg.inv(model[:3, :3]).T
-    eye = np.linalg.inv(view)[:3, 3]
+    eye = viewer_np(view, projection)
     return v, f, nrm, col, model, view, normal_matrix, eye
 
 
@@ -196,7 +218,7 @@ def raycast_reference(*, vertices, faces, normals=None, colors=None, model=None,
     Edges are inclusive (no top-left rule): only exact ties on an edge can differ from GL.
     """
     v, f, nrm, col, model, view, normal_matrix, eye = _prepare(
-        vertices, faces, normals, colors, model, view, material, shading)
+        vertices, faces, normals, colors, model, view, material, shading, projection)
     proj = np.asarray(projection, np.float64).reshape(4, 4)
     width, height = int(width), int(height)
     bg = np.asarray(background, np.float64).reshape(3)

@@ -91,3 +91,73 @@ def test_bad_camera_arguments_are_named():
         dr.Camera.look_at(jnp.ones(3), jnp.zeros(3), fov_y=200.0)
     with pytest.raises(ValueError, match="K"):
         dr.Camera.from_opencv(np.eye(2), np.eye(3), np.zeros(3), width=4, height=4)
+
+
+def _cameras():
+    K = np.array([[300.0, 0.7, 61.0], [0.0, 310.0, 52.0], [0.0, 0.0, 1.0]])
+    R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    t = np.array([0.1, -0.2, 2.5])
+    eye, target = np.array([1.0, 2.0, 3.0]), np.array([0.2, -0.1, 0.3])
+    pose = np.asarray(tf.invert_affine(dr.Camera.look_at(eye, target).view))
+    return {
+        "look_at": dr.Camera.look_at(eye, target),
+        "orthographic_look_at": dr.Camera.orthographic_look_at(eye, target, height_world=3.0),
+        "from_opencv": dr.Camera.from_opencv(K, R, t, width=120, height=100),
+        "from_pose": dr.Camera.from_pose(pose),
+        "PerspectiveCamera": dr.PerspectiveCamera(eye, target, fov_y=30.0),
+        "OrthographicCamera": dr.OrthographicCamera(eye, target, height_world=2.0),
+        "OpenCVCamera": dr.OpenCVCamera.from_K(K, R, t, width=120, height=100),
+        "in_pixels": dr.OrthographicCamera.in_pixels(182, 160, principal=(90.87, 80.2)),
+    }
+
+
+@pytest.mark.parametrize("name", list(_cameras()))
+def test_viewer_matches_numpy(name):
+    """`camera.viewer` (cofactors of the projection) against `viewer_np` (the inverse view's
+    origin or +z axis, chosen from the projection's last row) for every camera kind."""
+    from numpy_reference import viewer_np
+
+    cam = _cameras()[name]
+    np.testing.assert_allclose(cam.viewer, viewer_np(cam.view, cam.projection), atol=1e-12)
+    if "rtho" in name or name == "in_pixels":
+        assert float(cam.viewer[3]) == 0.0  # exactly: the shading's direction test
+    else:
+        np.testing.assert_allclose(cam.viewer[:3], cam.eye, atol=1e-12)
+
+
+def test_viewer_derivatives_are_finite_and_correct():
+    """The viewer of an orthographic camera is the unit direction towards the eye: its
+    Jacobian with respect to `eye` is that of `normalize(eye − target)` (no NaN from the
+    vanishing cofactors)."""
+    import jax
+
+    target = jnp.array([0.2, -0.1, 0.3])
+
+    def viewer(eye):
+        return dr.OrthographicCamera(eye, target, height_world=2.0).viewer
+
+    eye = jnp.array([1.0, 2.0, 3.0])
+    J = np.asarray(jax.jacfwd(viewer)(eye))
+    Jr = np.asarray(jax.jacrev(viewer)(eye))
+    d = np.asarray(eye - target)
+    n = np.linalg.norm(d)
+    expected = (np.eye(3) - np.outer(d, d) / n**2) / n
+    np.testing.assert_allclose(J[:3], expected, atol=1e-12)
+    np.testing.assert_allclose(Jr[:3], expected, atol=1e-12)
+    np.testing.assert_array_equal(J[3], 0.0)
+
+
+def test_in_pixels_maps_the_photometric_stereo_frame():
+    """World `(col − cx, cy − row, z)` lands on the centre of pixel `(row, col)` at any z
+    between the clip planes, and the viewer looks along −z from +z."""
+    cam = dr.OrthographicCamera.in_pixels(40, 30, principal=(12.3, 20.7))
+    rows, cols = np.array([0, 5, 29, 17]), np.array([0, 39, 3, 12])
+    z = np.array([-30.0, 0.0, 12.0, 39.0])
+    points = np.stack([cols - 12.3, 20.7 - rows, z], axis=1)
+    win = np.asarray(dr.project(cam, jnp.asarray(points)))
+    np.testing.assert_allclose(win[:, 0], cols + 0.5, atol=1e-9)
+    np.testing.assert_allclose(win[:, 1], 30 - rows - 0.5, atol=1e-9)
+    assert np.all((win[:, 2] > 0) & (win[:, 2] < 1))
+    np.testing.assert_allclose(cam.viewer, [0.0, 0.0, 1.0, 0.0], atol=1e-15)
+    with pytest.raises(ValueError, match="depth"):
+        dr.OrthographicCamera.in_pixels(40, 30, depth=0.0)

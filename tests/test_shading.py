@@ -87,6 +87,52 @@ def test_matches_numpy_formula(specular):
     np.testing.assert_allclose(got, ref, atol=1e-12)
 
 
+@pytest.mark.parametrize("specular", ["blinn", "phong"])
+def test_viewer_at_infinity_matches_numpy(specular):
+    """A homogeneous viewer `(d, 0)` (an orthographic camera's) gives the view vector `d` at
+    every point; against `numpy_reference.illuminate_np`, and equal to putting the eye point
+    very far along `d`."""
+    from numpy_reference import illuminate_np
+
+    rng = np.random.default_rng(1)
+    P, N, C = rng.normal(size=(50, 3)) * 0.5, rng.normal(size=(50, 3)), rng.uniform(size=(50, 3))
+    d = _unit(np.array([0.3, -0.4, 1.0]))
+    mat = {"color": [0.5, 0.5, 0.5], "ka": 0.2, "kd": 0.6, "ks": 0.5, "shininess": 12.0,
+           "specular": specular}
+    viewer = np.append(d, 0.0)
+    got = dr.illuminate(jnp.asarray(P), jnp.asarray(N), jnp.asarray(viewer), jnp.asarray(C),
+                        dr.Material(**mat), _dr_lights(LIGHTS))
+    np.testing.assert_allclose(got, illuminate_np(P, N, viewer, C, mat, LIGHTS), atol=1e-12)
+    far = dr.illuminate(jnp.asarray(P), jnp.asarray(N), jnp.asarray(1e9 * d), jnp.asarray(C),
+                        dr.Material(**mat), _dr_lights(LIGHTS))
+    np.testing.assert_allclose(got, far, atol=1e-7)
+    assert float(jnp.max(jnp.abs(got - numpy_illuminate(P, N, 3 * d, C, mat, LIGHTS)))) > 1e-3
+    with pytest.raises((TypeError, ValueError), match="eye"):  # jaxtyping, or as_viewer
+        dr.illuminate(jnp.asarray(P), jnp.asarray(N), jnp.ones(2), jnp.asarray(C),
+                      dr.Material(**mat), _dr_lights(LIGHTS))
+
+
+def test_orthographic_highlight_does_not_move_with_the_eye():
+    """An orthographic camera's viewer is at infinity: moving its eye point along the viewing
+    direction (same image) leaves every pixel unchanged, highlights included, in all three
+    shading modes; the highlight sits where N is the half vector of L and the view axis."""
+    sphere = dr.icosphere(3, dtype=jnp.float64)
+    light = dr.DirectionalLight(direction=_unit(np.array([0.5, 0.3, 1.0])))
+    mat = dr.Material(color=(0.6, 0.6, 0.6), ka=0.0, kd=0.5, ks=0.5, shininess=80.0)
+    for shading in ("flat", "gouraud", "phong"):
+        images = []
+        for z in (1.5, 40.0):
+            cam = dr.OrthographicCamera((0.0, 0.0, z), (0.0, 0.0, 0.0), height_world=2.4,
+                                        near=0.1, far=z + 2, width=48, height=48)
+            scene = dr.Scene(sphere, cam, (light,), mat)
+            images.append(np.asarray(dr.render(scene, dr.RenderSettings(shading=shading)).rgb))
+        np.testing.assert_allclose(images[0], images[1], atol=1e-9, err_msg=shading)
+    h = _unit(np.asarray(light.direction) + np.array([0.0, 0.0, 1.0]))
+    row, col = np.unravel_index(np.argmax(images[1].sum(-1)), images[1].shape[:2])
+    x, y = (col + 0.5) / 48 * 2.4 - 1.2, 1.2 - (row + 0.5) / 48 * 2.4
+    np.testing.assert_allclose([x, y], h[:2], atol=2 * 2.4 / 48)
+
+
 def test_lambert_clamp_and_no_specular_behind():
     mat = dr.Material(color=(1, 1, 1), ka=0.0, kd=1.0, ks=1.0, shininess=1.0)
     light = (dr.DirectionalLight(direction=(0.0, 0.0, -1.0)),)  # from behind the surface
