@@ -13,6 +13,7 @@ The data flow, one module per stage (read them in this order):
     fragments    barycentrics, depth, edge distance (grad) fragments.py
     shading      flat / Gouraud / Phong, Blinn or Phong    surface.py, shading.py
     blend        hard z-buffer or SoftRas aggregation      blend.py
+                 (or deferred: G-buffer once, light often)  deferred.py
     image        RenderOutput (rgb, alpha, depth, normal)  render.py
     (checks      traced values: raise, or NaN when cached  checks.py)
     loss, solver                                           the `fitting` package (above this one)
@@ -32,6 +33,9 @@ from .camera import project as project
 from .checks import traced_checks as traced_checks
 from .clip import clip_near as clip_near
 from .compile_cache import enable_compile_cache as enable_compile_cache
+from .deferred import GBuffer as GBuffer
+from .deferred import gbuffer as gbuffer
+from .deferred import shade as shade
 from .fragments import Fragments as Fragments
 from .fragments import interpolate as interpolate
 from .io import atomic_path as atomic_path
@@ -73,12 +77,13 @@ from .shading import sample_texture as sample_texture
 __version__ = "0.1.0"
 
 __all__ = [
-    "AbstractCamera", "AmbientLight", "Camera", "DirectionalLight", "Fragments", "Material",
+    "AbstractCamera", "AmbientLight", "Camera", "DirectionalLight", "Fragments", "GBuffer",
+    "Material",
     "MatrixStack", "Mesh", "Node", "NodeTransform", "OpenCVCamera", "OrthographicCamera",
     "PerspectiveCamera", "PointLight", "RenderOutput", "RenderSettings", "Scene",
     "atomic_path", "bicycle", "clip_near", "cube", "default_object", "enable_compile_cache", "face_areas",
     "face_normals", "flatten", "icosphere", "illuminate", "interpolate", "interrupt",
     "load_image", "load_image_levels", "load_mesh", "merge_meshes", "plan_capacity", "project",
-    "render", "sample_texture", "save_gif", "save_image", "save_mesh", "to_uint8", "torus",
+    "render", "sample_texture", "shade", "save_gif", "save_image", "save_mesh", "to_uint8", "torus",
     "traced_checks", "transform_mesh", "transforms", "vertex_normals", "world_matrices",
 ]

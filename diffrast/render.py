@@ -171,12 +171,27 @@ class RenderOutput(eqx.Module):
 
 def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput:
     """Render `scene` (see the module docstring for the stages and the capacity rule)."""
+    settings, traced, capacity, chunk = prepare_call(scene, settings, "render")
+    if traced:  # inside the caller's program: its check mode (`eqx.error_if` by default)
+        return _render(scene, settings, capacity, chunk, traced_checks_mode())
+    # Called on concrete values: the camera was checked above and an overflow is raised here,
+    # so the program has no host callback and JAX's persistent cache can store it.
+    out = _render(scene, settings, capacity, chunk, "nan")
+    if settings.on_overflow == "error" and bool(out.overflow):
+        raise RuntimeError(OVERFLOW_MESSAGE)
+    return out
+
+
+def prepare_call(scene: Scene, settings: RenderSettings | None, name: str):
+    """The checks and the capacity plan of a render-like call `name(scene, settings)`:
+    `(settings, traced, capacity, chunk)` (see the module docstring's capacity rule)."""
     if settings is None:
         settings = RenderSettings()
     if not isinstance(scene, Scene):
-        raise TypeError(f"render(scene=...) must be a diffrast.Scene; got {type(scene).__name__}")
+        raise TypeError(f"{name}(scene=...) must be a diffrast.Scene; got "
+                        f"{type(scene).__name__}")
     if not isinstance(settings, RenderSettings):
-        raise TypeError(f"render(settings=...) must be a diffrast.RenderSettings; got "
+        raise TypeError(f"{name}(settings=...) must be a diffrast.RenderSettings; got "
                         f"{type(settings).__name__}")
     traced = is_traced((scene, settings))
     if not traced:
@@ -187,14 +202,7 @@ def render(scene: Scene, settings: RenderSettings | None = None) -> RenderOutput
     chunk = min(settings.chunk, capacity)
     capacity = chunk * math.ceil(capacity / chunk)
     _check_memory(scene, settings, capacity, MEMORY_LIMIT)  # before anything is allocated
-    if traced:  # inside the caller's program: its check mode (`eqx.error_if` by default)
-        return _render(scene, settings, capacity, chunk, traced_checks_mode())
-    # Called on concrete values: the camera was checked above and an overflow is raised here,
-    # so the program has no host callback and JAX's persistent cache can store it.
-    out = _render(scene, settings, capacity, chunk, "nan")
-    if settings.on_overflow == "error" and bool(out.overflow):
-        raise RuntimeError(OVERFLOW_MESSAGE)
-    return out
+    return settings, traced, capacity, chunk
 
 
 OVERFLOW_MESSAGE = (

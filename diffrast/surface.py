@@ -151,6 +151,22 @@ def shade(surface: Surface, frags: Fragments, material: Material, lights):
             p = tuple(interpolate(surface.position, frags, surface.stacked))
             normal = _towards_eye_vec(normal, p, surface.viewer)
         return rgb, normal, depth
+    p, normal, c_obj = phong_inputs(surface, frags, material, normal, depth)
+    rgb = illuminate_vec(p, normal, surface.viewer, c_obj, material, lights)
+    rgb = tuple(jnp.broadcast_to(c, depth.shape) for c in rgb)
+    return jax.lax.optimization_barrier((rgb, normal, depth))
+
+
+def phong_inputs(surface: Surface, frags: Fragments, material: Material, normal=None,
+                 depth=None):
+    """`(position, normal, c_obj)` of fragments for per-pixel (Phong) lighting, `Vec3`s of
+    `[N]` rows: the interpolated world position, the renormalised interpolated normal
+    (turned towards the viewer when two-sided) and the object colour (texture, vertex colours
+    or the material's)."""
+    if depth is None:
+        depth = fragment_depth(surface, frags)
+    if normal is None:
+        normal = V.normalize(tuple(interpolate(surface.normal, frags, surface.stacked)))
     p = tuple(interpolate(surface.position, frags, surface.stacked))
     if surface.two_sided:
         normal = _towards_eye_vec(normal, p, surface.viewer)
@@ -164,6 +180,5 @@ def shade(surface: Surface, frags: Fragments, material: Material, lights):
         c_obj = tuple(interpolate(surface.color, frags, surface.stacked))
     else:
         c_obj = V.const(material.color.astype(depth.dtype))
-    rgb = illuminate_vec(p, normal, surface.viewer, c_obj, material, lights)
-    rgb = tuple(jnp.broadcast_to(c, depth.shape) for c in rgb)
-    return jax.lax.optimization_barrier((rgb, normal, depth))
+    c_obj = tuple(jnp.broadcast_to(c, depth.shape) for c in c_obj)
+    return p, normal, c_obj
