@@ -13,7 +13,9 @@ each leaf with its reparameterisation from `reparam`, poses on SE(3) via `lie`) 
 pyramid, robust) → `solvers` (optimistix solvers by name, for the command line) → `driver`
 (the step loop: progress, keep-best, stopping, multi-start) → `fitter` (`fit`,
 `fit_objective`, `FitResult`) → `uncertainty` (standard errors from JᵀJ). `synthetic` makes
-perturbations, pose errors and noise for experiments. Files, terminals and reports live in
+perturbations, pose errors and noise for experiments. `photoset` (`PhotoSet`, `fit_lights`)
+fits one light per photo of a fixed scene (photometric-stereo calibration) with `block_lm`,
+Levenberg–Marquardt through the Schur complement for shared + per-item parameters. Files, terminals and reports live in
 the application layer `fitting.app` (the `diffrast` command), which this package never
 imports; this package uses only diffrast's public API.
 """
@@ -38,6 +40,12 @@ from .objective import residual_fn as residual_fn
 from .objective import scalar_fn as scalar_fn
 from .objective import trace_count as trace_count
 from .params import Free as Free
+from .photoset import LightSetFit as LightSetFit
+from .photoset import PhotoSet as PhotoSet
+from .photoset import fit_lights as fit_lights
+from .photoset import lambertian_lights as lambertian_lights
+from .block_lm import BlockLMResult as BlockLMResult
+from .block_lm import block_lm as block_lm
 from .params import Params as Params
 from .reparam import Additive as Additive
 from .reparam import Logit as Logit
@@ -50,9 +58,9 @@ from .uncertainty import Uncertainty as Uncertainty
 from .uncertainty import standard_errors as standard_errors
 
 __all__ = [
-    "Additive", "as_solver", "Aux", "Estimate", "evaluate", "fit", "fit_objective",
-    "FitResult", "Free", "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
-    "Objective", "Params", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
+    "Additive", "as_solver", "Aux", "block_lm", "BlockLMResult", "Estimate", "evaluate", "fit", "fit_objective",
+    "FitResult", "fit_lights", "Free", "lambertian_lights", "lie", "LightSetFit", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
+    "Objective", "Params", "PhotoSet", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
     "solvers", "standard_errors", "synthesize", "synthetic", "Target", "trace_count",
     "Uncertainty", "UnitDirection",
 ]
