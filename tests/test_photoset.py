@@ -84,7 +84,8 @@ def test_pixel_albedo_is_recovered_by_alternation():
     assert np.max(_angles(fit.directions, dirs)) < 5e-3  # alternation: linear convergence
     cov = np.asarray(g.covered)
     ratio = np.asarray(fit.albedo)[cov] / albedo[cov]
-    np.testing.assert_allclose(ratio / ratio.mean(), 1.0, atol=1e-3)
+    # Known up to one scale per channel (no highlights to tie the channels together).
+    np.testing.assert_allclose(ratio / ratio.mean(0), 1.0, atol=1e-3)
 
 
 def test_photoset_weights_exclude_saturated_and_masked_pixels():
