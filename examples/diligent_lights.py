@@ -111,7 +111,7 @@ def main(argv=None) -> int:
                     true_dirs, true_ints, base_seconds)]
     print(f"DiLiGenT ball: {len(images)} photos {W}x{H}; fit {fit.steps} steps, "
           f"converged={fit.converged}, residual RMS {float(fit.rms):.2e}; material "
-          f"colour {np.round(np.asarray(fit.material.color), 3).tolist()}, "
+          f"colour {[round(float(c), 3) for c in fit.material.color]}, "
           f"ks {float(fit.material.ks):.3g}, shininess {float(fit.material.shininess):.3g}")
     print(f"{'method':<48}{'mean°':>7}{'median°':>9}{'max°':>7}{'I mean':>8}{'I max':>8}"
           f"{'s':>7}")

@@ -1,4 +1,5 @@
-"""The `diffrast` command: the renderer's `render` (`diffrast.cli`) plus `fit` and `demo`.
+"""The `diffrast` command: the renderer's `render` (`diffrast.cli`) plus `fit`, `demo` and
+`lights` (`fitting.app.lights`).
 
 This is the application layer's entry point (the `diffrast` console script and
 `python -m fitting.app`): it adds the fitting commands to diffrast's parser and error
@@ -41,6 +42,7 @@ from diffrast import scene_file as sf
 from diffrast.cli import PROG, UsageError, check_output_folder, int_at_least, positive_float
 
 from .free import parse_free
+from .lights import add_lights_command
 from .scenes import camera_from_spec, scene_from_spec
 
 __all__ = ["add_fit_command", "add_demo_command", "add_fit_arguments", "add_demo_arguments",
@@ -287,7 +289,7 @@ def add_demo_command(sub) -> None:
     p.set_defaults(func=run_demo)
 
 
-COMMANDS = (add_fit_command, add_demo_command)
+COMMANDS = (add_fit_command, add_demo_command, add_lights_command)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
