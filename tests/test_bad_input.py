@@ -66,10 +66,10 @@ FIT = ["fit", "{tmp}/s.toml", "--target", "{tmp}/t.png", "--free", "material"]
 CLI_ROWS = {
     # --- the command line itself
     "no-command": ({}, [], 2,
-                   "diffrast: error: a command is required (render, fit, demo); see diffrast --help"),
+                   "diffrast: error: a command is required (render, fit, demo, lights); see diffrast --help"),
     "unknown-command": ({}, ["frobnicate"], 2,
                         "diffrast: error: argument COMMAND: invalid choice: 'frobnicate' (choose "
-                        "from 'render', 'fit', 'demo') (see diffrast --help)"),
+                        "from 'render', 'fit', 'demo', 'lights') (see diffrast --help)"),
     "bad-mode-option": ({"s.toml": CUBE}, ["render", "{tmp}/s.toml", "--mode", "medium"], 2,
                         "diffrast: error: argument --mode: invalid choice: 'medium' (choose from "
                         "'hard', 'soft') (see diffrast render --help)"),
