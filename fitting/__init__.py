@@ -43,6 +43,7 @@ from .reparam import Additive as Additive
 from .reparam import Logit as Logit
 from .reparam import LogScale as LogScale
 from .reparam import Rigid as Rigid
+from .reparam import StartValueWarning as StartValueWarning
 from .reparam import UnitDirection as UnitDirection
 from .solvers import SOLVERS as SOLVERS
 from .solvers import make_solver as make_solver
@@ -53,6 +54,6 @@ __all__ = [
     "Additive", "as_solver", "Aux", "Estimate", "evaluate", "fit", "fit_objective",
     "FitResult", "Free", "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
     "Objective", "Params", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
-    "solvers", "standard_errors", "synthesize", "synthetic", "Target", "trace_count",
+    "solvers", "standard_errors", "StartValueWarning", "synthesize", "synthetic", "Target", "trace_count",
     "Uncertainty", "UnitDirection",
 ]

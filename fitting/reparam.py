@@ -18,6 +18,15 @@ expressed in the object's own frame; see `fitting.lie`); `mode="rotation"` or
 `UnitDirection` rotates the initial direction about axes `e₁, e₂ ⊥ base`, so its two
 parameters are exactly the two degrees of freedom of a direction (no gauge freedom).
 `inverse(value)` returns the `u` that reproduces `value` (the round trip).
+
+Start values on a bound. `u = 0` reproduces the initial value exactly, so a value the map
+cannot reach is refused rather than moved: `LogScale` needs values `> 0` and `Logit` values
+strictly inside (0, 1); a coefficient of exactly 0 (say `ks = 0` of a Lambertian set-up)
+raises a `ValueError` naming the parameter and saying what to do (start it at a small
+positive value such as 0.01, or keep it fixed). For arrays where values at 0 or 1 are normal
+(texels, vertex colours) `Logit(..., clip=True)` (`fitting.Free(..., ft.Logit, clip=True)`)
+starts those entries at `MARGIN` / `1 − MARGIN` instead, with a `StartValueWarning` saying
+how many moved.
 `user_vector(value)` is the flat vector reported to users (with `labels`): the value itself,
 except for `Rigid`, which reports `(translation[3], rotation_vector_deg[3])`.
 """
@@ -25,6 +34,7 @@ except for `Rigid`, which reports `(translation[3], rotation_vector_deg[3])`.
 from __future__ import annotations
 
 import math
+import warnings
 
 import equinox as eqx
 import jax
@@ -33,10 +43,22 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import lie
 
-__all__ = ["Additive", "LogScale", "Logit", "Rigid", "UnitDirection", "RIGID_MODES", "MARGIN"]
+__all__ = ["Additive", "LogScale", "Logit", "Rigid", "UnitDirection", "RIGID_MODES", "MARGIN",
+           "StartValueWarning"]
 
 RIGID_MODES = ("full", "rotation", "translation")
 MARGIN = 1e-3
+
+
+class StartValueWarning(UserWarning):
+    """A free value does not start exactly where the scene has it (`Logit(clip=True)` moved
+    entries at 0 or 1 inside the interval); the message names the parameter."""
+
+
+def _shown(x) -> str:
+    flat = [float(v) for v in jnp.ravel(x)[:6]]
+    text = ", ".join(f"{v:g}" for v in flat)
+    return text if x.size == 1 else f"[{text}{', ...' if x.size > 6 else ''}]"
 
 
 def _as_float(x) -> Array:
@@ -102,8 +124,9 @@ class LogScale(_Elementwise):
     def __init__(self, base, *, name: str = "value"):
         base = _as_float(base)
         if not isinstance(base, jax.core.Tracer) and bool(jnp.any(base <= 0)):
-            raise ValueError(f"{name}: a log-scale parameter needs an initial value > 0; got "
-                             f"{jnp.ravel(base).tolist()}")
+            raise ValueError(f"{name}: a log-scale parameter needs an initial value > 0 (it "
+                             f"keeps the sign and never reaches 0); got {_shown(base)}: start "
+                             f"it at a small positive value (e.g. 0.01) or keep it fixed")
         self.base = base
 
     def __call__(self, u: Float[ArrayLike, " n"]) -> Array:
@@ -116,21 +139,40 @@ class LogScale(_Elementwise):
 class Logit(_Elementwise):
     """`value = sigmoid(logit(base) + u)` for values in (0, 1) (ka, kd, ks, colours, texels).
 
-    `base` must lie in [0, 1]; values within `MARGIN` (1e-3) of 0 or 1 start from
-    `MARGIN` / `1 − MARGIN` (a logit needs an interior value). `base_logit` is stored so the
-    map is exact at `u = 0`.
+    `base` must lie in [0, 1], and strictly inside (0, 1) unless `clip=True`: a logit cannot
+    start at 0 or 1, and moving the start silently would fit from a value the user did not
+    give (a `ValueError` names the parameter and what to do). With `clip=True` (texels and
+    vertex colours, where 0 and 1 are ordinary values) entries outside
+    `[MARGIN, 1 − MARGIN]` (1e-3) start at that margin, with a `StartValueWarning`.
+    `base_logit` is stored so the map is exact at `u = 0`.
     """
 
     base_logit: Array
 
-    def __init__(self, base, *, name: str = "value"):
+    def __init__(self, base, *, name: str = "value", clip: bool = False):
         base = _as_float(base)
         if not isinstance(base, jax.core.Tracer):
             lo, hi = float(jnp.min(base)), float(jnp.max(base))
             if not (lo >= 0 and hi <= 1):
                 raise ValueError(f"{name}: initial value(s) in [{lo:g}, {hi:g}] lie outside "
                                  f"[0, 1]; a fitted {name} is kept in (0, 1)")
-        base = jnp.clip(base, MARGIN, 1 - MARGIN)
+            if clip:
+                moved = int(jnp.sum((base < MARGIN) | (base > 1 - MARGIN)))
+                if moved:
+                    warnings.warn(f"{name}: {moved} of {base.size} initial value(s) at (or "
+                                  f"within {MARGIN:g} of) 0 or 1 start at {MARGIN:g} / "
+                                  f"{1 - MARGIN:g} (a logit parameter stays inside (0, 1))",
+                                  StartValueWarning, stacklevel=2)
+            elif lo <= 0 or hi >= 1:
+                bound = 0 if lo <= 0 else 1
+                raise ValueError(
+                    f"{name}: initial value {_shown(base)} is on the bound {bound} of (0, 1), "
+                    f"where a logit parameter cannot start (it would start at "
+                    f"{MARGIN if bound == 0 else 1 - MARGIN:g} and could never return to "
+                    f"{bound}); start it inside, e.g. {0.01 if bound == 0 else 0.99:g}, or "
+                    f"keep it fixed")
+        if clip or isinstance(base, jax.core.Tracer):
+            base = jnp.clip(base, MARGIN, 1 - MARGIN)
         self.base = base
         self.base_logit = jnp.log(base) - jnp.log1p(-base)
 

@@ -1,6 +1,7 @@
 """Parameterisations: reparameterisation round trips, `Free` selections and binding."""
 
 import dataclasses
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +13,10 @@ from scipy.spatial.transform import Rotation
 import diffrast as dr
 import fitting as ft
 from diffrast import scene_file as sf
-from fitting.app.scenes import scene_from_spec
+from jax.test_util import check_grads
+
+from fitting.app.free import parse_free
+from fitting.app.scenes import fitted_spec, scene_from_spec
 
 RNG = np.random.default_rng(1)
 
@@ -35,7 +39,8 @@ def test_log_scale_round_trip_and_positivity(base):
         v = r(jnp.array([u]))
         assert float(v) > 0
         np.testing.assert_allclose(r.inverse(v), [u], atol=1e-12)
-    with pytest.raises(ValueError, match="intensity"):
+    with pytest.raises(ValueError, match=r"light\[0\].intensity: .* > 0 .* got 0: start it at "
+                                         r"a small positive value"):
         ft.LogScale(0.0, name="light[0].intensity")
 
 
@@ -50,7 +55,34 @@ def test_logit_round_trip_and_range():
     np.testing.assert_allclose(r.inverse(v), u, atol=1e-9)
     with pytest.raises(ValueError, match="material.ka"):
         ft.Logit(1.5, name="material.ka")
-    np.testing.assert_allclose(ft.Logit(1.0)(jnp.zeros(1)), 1 - ft.reparam.MARGIN)
+    # Values close to a bound start exactly where they are (no silent clipping).
+    np.testing.assert_allclose(ft.Logit(2e-4)(jnp.zeros(1)), 2e-4, rtol=1e-12)
+
+
+@pytest.mark.parametrize("value, bound", [(0.0, "0"), (1.0, "1"), ([0.3, 0.0, 0.5], "0")])
+def test_logit_refuses_to_start_on_a_bound(value, bound):
+    with pytest.raises(ValueError, match=rf"material.ks: .* on the bound {bound} .* keep it "
+                                         rf"fixed"):
+        ft.Logit(jnp.asarray(value), name="material.ks")
+
+
+def test_logit_clip_starts_bound_values_inside_with_a_warning():
+    base = jnp.array([0.0, 0.4, 1.0, 0.9995])
+    with pytest.warns(ft.StartValueWarning, match=r"mesh.texture: 3 of 4 initial value"):
+        r = ft.Logit(base, name="mesh.texture", clip=True)
+    np.testing.assert_allclose(r(jnp.zeros(4)), [1e-3, 0.4, 0.999, 0.999], rtol=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing moved: no warning
+        ft.Logit(jnp.array([0.2, 0.8]), name="mesh.texture", clip=True)
+
+
+def test_logit_and_log_scale_gradients_match_finite_differences():
+    u = jnp.array([0.3, -1.2, 2.0])
+    with pytest.warns(ft.StartValueWarning):
+        clipped = ft.Logit(jnp.array([0.0, 0.5, 1.0]), clip=True)
+    for r in (ft.Logit(jnp.array([1e-3, 0.5, 0.97])), ft.LogScale(jnp.array([1e-3, 1.0, 7.0])),
+              clipped):
+        check_grads(r, (u,), order=1, modes=("fwd", "rev"), atol=1e-7, rtol=1e-7, eps=1e-6)
 
 
 @pytest.mark.parametrize("mode", ["full", "rotation", "translation"])
@@ -232,10 +264,34 @@ def test_selection_errors(scene):
         ft.Params.create(big, ft.Free(lambda s: s.material.kd, ft.Logit))
 
 
-def test_unit_coefficients_start_inside(scene):
+def test_a_coefficient_at_zero_is_refused_not_moved(scene):
+    # A Lambertian set-up (ks = 0) with ks freed: a clear error, never a silent start at 1e-3.
     zero = dataclasses.replace(scene, material=dataclasses.replace(scene.material, ks=0.0))
-    params = ft.Params.create(zero, ft.Free(lambda s: s.material.ks, ft.Logit))
-    assert float(params.values(params.y0())["material.ks"]) == pytest.approx(1e-3)
+    with pytest.raises(ValueError, match=r"material.ks: initial value 0 is on the bound 0.*"
+                                         r"e.g. 0.01, or keep it fixed"):
+        ft.Params.create(zero, ft.Free(lambda s: s.material.ks, ft.Logit))
+    with pytest.raises(ValueError, match=r"material.ks: initial value 0"):
+        ft.Params.create(zero, parse_free("material", zero)[1])
+    dark = dataclasses.replace(scene, lights=(dataclasses.replace(
+        scene.lights[0], intensity=jnp.asarray(0.0)),) + tuple(scene.lights[1:]))
+    with pytest.raises(ValueError, match=r"lights\[0\].intensity: .* got 0"):
+        ft.Params.create(dark, parse_free("light", dark)[1])
+
+
+def test_command_line_light_colour_is_a_positive_scale_written_back_in_the_schema(scene, spec):
+    # White (the default) starts exactly at 1 and may end above it: LogScale, not Logit.
+    scene, free = parse_free("light[1].color", scene)
+    params = ft.Params.create(scene, free)
+    assert params.reparams[0].__class__ is ft.LogScale
+    np.testing.assert_array_equal(params.values(params.y0())["lights[1].color"],
+                                  scene.lights[1].color)
+    fitted = fitted_spec(spec, {"lights[1].color": np.array([1.5, 0.75, 0.3])})
+    light = fitted.lights[1]
+    assert max(light.color) == pytest.approx(1.0)
+    np.testing.assert_allclose(np.array(light.color) * light.intensity,
+                               np.array([1.5, 0.75, 0.3]) * spec.lights[1].intensity)
+    assert fitted_spec(spec, {"lights[1].color": np.array([0.5, 0.2, 0.1])}).lights[1] \
+        .intensity == spec.lights[1].intensity
 
 
 def test_free_camera_moves_the_view(scene):

@@ -13,6 +13,17 @@ intensity; directional → direction, intensity), `material` (`ka`, `kd`, `ks`, 
 free) and the selections in a fixed order (pose, camera, lights, material, colors, texture);
 each name picks a reparameterisation once, here, and everything downstream uses the
 selections' path labels (`model`, `camera.fov_y`, `lights[1].position`, …).
+
+Reparameterisations: positions, eye and target `Additive`; directions `UnitDirection`;
+intensities, shininess, `fov_y`, `height_world` and a light's `color` `LogScale` (a light's
+RGB intensity is `color · intensity`, so its colour is a positive scale, not a value capped at
+1: a white light starts exactly at 1 and may end above it, which `fitted.toml` writes back as
+a colour in [0, 1] times a larger intensity); `ka`, `kd`, `ks` and the material colour
+`Logit` (in (0, 1); a coefficient of exactly 0 or 1 is refused with a message, see
+`fitting.reparam`); `colors` and `texture` `Logit(clip=True)` (texels at 0 or 1 start at
+0.001 / 0.999, with a warning). Freeing a light's `color` together with its `intensity`
+leaves one scale undetermined (the fit warns: `fitting.IdentifiabilityWarning`); free one
+of them.
 """
 
 from __future__ import annotations
@@ -38,7 +49,8 @@ POSE_FIELDS = ("rotation", "translation")
 LIGHT_FIELDS = ("position", "direction", "intensity", "color")
 _TOKEN = re.compile(r"^([a-z_]+)(?:\[(\d+)\])?(?:\.([a-z_]+))?$")
 _KINDS = {"position": ft.Additive, "direction": ft.UnitDirection, "intensity": ft.LogScale,
-          "color": ft.Logit, "ka": ft.Logit, "kd": ft.Logit, "ks": ft.Logit,
+          "color": ft.Logit, "light color": ft.LogScale, "ka": ft.Logit, "kd": ft.Logit,
+          "ks": ft.Logit,
           "shininess": ft.LogScale, "eye": ft.Additive, "target": ft.Additive,
           "fov_y": ft.LogScale, "height_world": ft.LogScale}
 
@@ -161,7 +173,8 @@ def parse_free(free: str | Sequence[str], scene: dr.Scene) -> tuple[dr.Scene, li
     for i in range(len(lights)):
         for f in LIGHT_FIELDS:
             if ("light", i, f) in chosen:
-                frees.append(ft.Free(lambda s, i=i, f=f: getattr(s.lights[i], f), _KINDS[f]))
+                kind = _KINDS["light color" if f == "color" else f]
+                frees.append(ft.Free(lambda s, i=i, f=f: getattr(s.lights[i], f), kind))
     for f in MATERIAL_FIELDS:
         if ("material", f) in chosen:
             frees.append(ft.Free(lambda s, f=f: getattr(s.material, f), _KINDS[f]))
@@ -170,7 +183,7 @@ def parse_free(free: str | Sequence[str], scene: dr.Scene) -> tuple[dr.Scene, li
             colors = jnp.broadcast_to(scene.material.color, scene.mesh.vertices.shape)
             scene = dataclasses.replace(scene, mesh=dataclasses.replace(scene.mesh,
                                                                         colors=colors))
-        frees.append(ft.Free(lambda s: s.mesh.colors, ft.Logit))
+        frees.append(ft.Free(lambda s: s.mesh.colors, ft.Logit, clip=True))
     if ("texture",) in chosen:
-        frees.append(ft.Free(lambda s: s.mesh.texture, ft.Logit))
+        frees.append(ft.Free(lambda s: s.mesh.texture, ft.Logit, clip=True))
     return scene, frees

@@ -69,8 +69,11 @@ def parameter_table(result: FitResult) -> "OrderedDict[str, dict]":
     table: OrderedDict[str, dict] = OrderedDict()
     for name, shape, sl in params.parts():
         se = [None if result.uncertainty is None else _finite(v) for v in stderr[sl]]
+        unit = _UNITS.get(name.rsplit(".", 1)[-1], "")
+        if name.startswith("lights[") and name.endswith(".color"):
+            unit = "RGB factor >= 0 (the light's RGB intensity is color * intensity)"
         entry = {"initial": initial[sl].tolist(), "value": value[sl].tolist(), "stderr": se,
-                 "unit": _UNITS.get(name.rsplit(".", 1)[-1], "")}
+                 "unit": unit}
         if shape == ():
             entry.update({k: entry[k][0] for k in ("initial", "value", "stderr")})
         table[name] = entry

@@ -6,7 +6,9 @@ JAX's default float; its camera is parametric (`diffrast.PerspectiveCamera` /
 of them. `fitted_spec(spec, result)`
 writes the fitted free leaves back into the schema: `model` → `[transform]` (decomposed into
 translation, rotation axis + degrees and scale), `camera.*` → `[camera]`, `lights[i].*` →
-`[[light]]`, `material.*` → `[material]`. Per-vertex colours and textures do not fit the
+`[[light]]` (a fitted light colour above 1 is written as `color / max(color)` with the
+intensity times `max(color)`: the same RGB intensity `color · intensity`, in the schema's
+[0, 1] colours), `material.*` → `[material]`. Per-vertex colours and textures do not fit the
 schema: `fitted_mesh` returns the mesh with them (the caller saves it and points `mesh.path`
 at it). This is the one place that maps scene paths to scene-file keys.
 """
@@ -110,8 +112,18 @@ def fitted_spec(spec: sf.SceneSpec, values: dict) -> sf.SceneSpec:
             material = dataclasses.replace(material, **{field: _value(v)})
         elif label not in MESH_LEAVES:
             raise ValueError(f"fitted_spec: the scene file has no place for {label!r}")
+    lights = [_in_schema(light) for light in lights]
     return dataclasses.replace(spec, transform=transform, camera=camera, lights=tuple(lights),
                                material=material)
+
+
+def _in_schema(light: sf.LightSpec) -> sf.LightSpec:
+    """A light whose colour exceeds 1 as colour / max(colour) with intensity · max(colour)."""
+    top = max(light.color)
+    if top <= 1:
+        return light
+    return dataclasses.replace(light, color=tuple(c / top for c in light.color),
+                               intensity=light.intensity * top)
 
 
 def fitted_mesh(mesh: dr.Mesh, values: dict) -> dr.Mesh | None:
