@@ -240,6 +240,10 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     """
     start = time.perf_counter()
     name, solver_obj = _solver(solver)
+    if not isinstance(patience, int) or isinstance(patience, bool) or patience < 1:
+        raise ValueError(f"fit(patience=...) must be a positive int; got {patience!r}")
+    if not 0 <= min_improvement < 1:
+        raise ValueError(f"fit(min_improvement=...) must be in [0, 1); got {min_improvement!r}")
     params = objective.params
     y_init = np.asarray(params.y0() if y0 is None else y0, np.float64)
     if y_init.shape != (params.size,):

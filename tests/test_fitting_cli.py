@@ -92,12 +92,45 @@ def test_size_mismatch_is_a_usage_error(files, tmp_path, capsys):
     (["--free", "materal"], "did you mean 'material'"),
     (["--free", "light[5].position"], "light"),
     (["--free", "material", "--steps", "0"], "--steps"),
+    (["--free", "material", "--rtol", "0"], "argument --rtol: must be a finite number > 0"),
+    (["--free", "material", "--atol", "-1e-8"], "argument --atol"),
+    (["--free", "material", "--atol", "nan"], "argument --atol"),
+    (["--free", "material", "--min-improvement", "1.5"], "argument --min-improvement: must "
+                                                          "be a finite number > 0 and < 1"),
+    (["--free", "material", "--min-improvement", "x"], "argument --min-improvement"),
 ])
 def test_bad_arguments_are_usage_errors(files, tmp_path, capsys, args, message):
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      *args, "-o", str(tmp_path / "o")])
     assert code == 2
     assert message in capsys.readouterr().err
+
+
+def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, monkeypatch):
+    import fitting as ft
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_fit(scene, targets, free, solver, **kw):
+        seen.update(kw, rtol=solver.rtol, atol=solver.atol)
+        raise Stop("stop here")
+
+    monkeypatch.setattr(ft, "fit", fake_fit)
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+                     "--free", "material", "--rtol", "1e-3", "--atol", "2e-5",
+                     "--min-improvement", "0.01", "--patience", "4", "-o",
+                     str(tmp_path / "o")])
+    assert code == 1 and "stop here" in capsys.readouterr().err
+    assert (seen["rtol"], seen["atol"]) == (1e-3, 2e-5)
+    assert (seen["min_improvement"], seen["patience"]) == (0.01, 4)
+    seen.clear()
+    cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+              "--free", "material", "-o", str(tmp_path / "o")])
+    capsys.readouterr()
+    assert (seen["rtol"], seen["atol"], seen["min_improvement"]) == (1e-6, 1e-8, 1e-5)
 
 
 def test_missing_target_and_camera_files(files, tmp_path, capsys):

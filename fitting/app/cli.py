@@ -6,7 +6,7 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
-[--starts K] [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L]
+[--starts K] [--patience N] [--min-improvement F] [--rtol R] [--atol A] [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L]
 [--robust l2|huber|cauchy] -o OUTDIR`
 
 The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG, RGB or RGBA
@@ -63,7 +63,16 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solver", choices=ft.SOLVERS, default="lm", help="default: lm")
     p.add_argument("--steps", type=int_at_least(1), default=50, metavar="N", help="max steps (50)")
     p.add_argument("--patience", type=int_at_least(1), default=10, metavar="N",
-                   help="stop after N steps without a relative improvement of 1e-5 (10)")
+                   help="stop (\"plateau\") after N steps without a relative loss "
+                        "improvement of --min-improvement (10)")
+    p.add_argument("--min-improvement", type=_fraction, default=1e-5, metavar="F",
+                   help="relative loss decrease that counts as progress for --patience, "
+                        "in (0, 1) (1e-5)")
+    p.add_argument("--rtol", type=positive_float, default=1e-6, metavar="R",
+                   help="the solver's relative Cauchy tolerance on the step and the change "
+                        "of the loss (1e-6); larger stops sooner (\"converged\")")
+    p.add_argument("--atol", type=positive_float, default=1e-8, metavar="A",
+                   help="the solver's absolute Cauchy tolerance (1e-8)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
                    help="multi-start: K initial guesses, run together (1)")
@@ -80,6 +89,14 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--learning-rate", type=positive_float, default=0.02, metavar="LR",
                    help="adam's learning rate (0.02)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+
+
+def _fraction(text: str) -> float:
+    """argparse `type=`: a finite number in (0, 1)."""
+    value = positive_float(text)
+    if not value < 1:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 and < 1, got {text}")
+    return value
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
@@ -180,11 +197,13 @@ def run_fit(args: argparse.Namespace) -> int:
         gamma=np.asarray(args.gamma or spec.render.gamma, settings.gamma.dtype))
     print(f"fitting {params.size} parameters ({', '.join(params.names)}) to "
           f"{len(targets)} target(s) with {args.solver}, {mode} mode")
-    solver = ft.make_solver(args.solver, learning_rate=args.learning_rate)
+    solver = ft.make_solver(args.solver, rtol=args.rtol, atol=args.atol,
+                            learning_rate=args.learning_rate)
     result = ft.fit(scene, [ft.Target(t, camera=v) for t, v in zip(targets, views)], free,
                     solver, settings=settings,
                     loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust),
                     steps=args.steps, seed=args.seed, patience=args.patience,
+                    min_improvement=args.min_improvement,
                     starts=args.starts if args.starts > 1 else None)
     out = Path(args.output)
     try:
@@ -196,6 +215,9 @@ def run_fit(args: argparse.Namespace) -> int:
                           cameras=cameras if args.camera else None,
                           target_files=args.target,
                           extra={"solver": args.solver, "seed": args.seed, "mode": mode,
+                                 "stopping": {"steps": args.steps, "patience": args.patience,
+                                              "min_improvement": args.min_improvement,
+                                              "rtol": args.rtol, "atol": args.atol},
                                  "converged": result.converged,
                                  "command_line": [PROG, *getattr(args, "argv", sys.argv[1:])],
                                  "versions": _versions(),
