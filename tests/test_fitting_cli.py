@@ -78,6 +78,35 @@ def test_fit_writes_the_pose_back_into_transform(files, tmp_path):
     assert fitted.transform.scale == pytest.approx((1.0, 1.0, 1.0))
 
 
+@pytest.mark.slow
+def test_report_images_of_linear_data_are_visible_and_the_fit_is_unchanged(files, tmp_path):
+    # A dark linear 16-bit target (10 % of the 8-bit one): by default its report images get
+    # exposure auto and gamma 2.2; forced to (1, 1) they are dark. Residuals, values and
+    # losses are the same either way.
+    rgb = dr.load_image(files / "target.png")[..., :3] * 0.1
+    dr.save_image(tmp_path / "dark.png", np.round(rgb * 65535).astype(np.uint16))
+    runs = {}
+    for name, flags in (("auto", []), ("plain", ["--display-exposure", "1",
+                                                 "--display-gamma", "1"])):
+        out = tmp_path / name
+        code = cli.main(["fit", str(files / "initial.toml"), "--target",
+                         str(tmp_path / "dark.png"), "--free", "material", "--steps", "8",
+                         "-o", str(out), *flags])
+        assert code in (0, 3)
+        runs[name] = (json.loads((out / "result.json").read_text()),
+                      dr.load_image(out / "comparison.png"),
+                      dr.load_image(out / "fitted_view0.png"))
+    (auto, auto_png, auto_view), (plain, plain_png, plain_view) = runs["auto"], runs["plain"]
+    assert auto["display"]["gamma"] == 2.2 and plain["display"]["gamma"] == 1.0
+    assert auto["display"]["exposure"] == pytest.approx(1 / np.percentile(rgb, 99), rel=0.02)
+    assert plain["display"] == {**plain["display"], "exposure": 1.0, "exposure_rule": "given"}
+    for key in ("parameters", "final_loss", "initial_loss", "loss_history", "iterations"):
+        assert auto[key] == plain[key], key
+    np.testing.assert_array_equal(auto_view, plain_view)  # renders are not display-mapped
+    target_panel = lambda img, top: img[top:top + 128, :128].mean()  # noqa: E731
+    assert target_panel(auto_png, 28) > 5 * target_panel(plain_png, 16)
+
+
 def test_size_mismatch_is_a_usage_error(files, tmp_path, capsys):
     small = tmp_path / "small.png"
     dr.save_image(small, np.zeros((SIZE - 4, SIZE, 3)))
@@ -98,6 +127,9 @@ def test_size_mismatch_is_a_usage_error(files, tmp_path, capsys):
     (["--free", "material", "--min-improvement", "1.5"], "argument --min-improvement: must "
                                                           "be a finite number > 0 and < 1"),
     (["--free", "material", "--min-improvement", "x"], "argument --min-improvement"),
+    (["--free", "material", "--display-exposure", "0"], "argument --display-exposure"),
+    (["--free", "material", "--display-exposure", "bright"], "argument --display-exposure"),
+    (["--free", "material", "--display-gamma", "-2.2"], "argument --display-gamma"),
 ])
 def test_bad_arguments_are_usage_errors(files, tmp_path, capsys, args, message):
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),

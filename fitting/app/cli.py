@@ -88,7 +88,30 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
                    help="residual loss (l2)")
     p.add_argument("--learning-rate", type=positive_float, default=0.02, metavar="LR",
                    help="adam's learning rate (0.02)")
+    p.add_argument("--display-exposure", type=_exposure, default=None, metavar="E|auto",
+                   help="scale of the report images comparison.png and progress.gif (a "
+                        "number > 0, or auto: the 99th percentile of the targets maps to 1); "
+                        "display only, the fit never changes (default: 1 for 8-bit targets, "
+                        "auto when a target is 16-bit, i.e. usually linear)")
+    p.add_argument("--display-gamma", type=positive_float, default=None, metavar="G",
+                   help="display gamma of the report images, x**(1/G) after the exposure "
+                        "(default: 1 for 8-bit targets, 2.2 when a target is 16-bit)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+
+
+def _exposure(text: str) -> float | str:
+    """argparse `type=`: `auto` or a finite number > 0."""
+    return "auto" if text.strip().lower() == "auto" else positive_float(text)
+
+
+def _display_settings(args, targets) -> tuple[float | str, float]:
+    """`(exposure, gamma)` of the report images: the flags, else by bit depth (module
+    docstring)."""
+    linear = any(t.dtype == np.uint16 for t in targets)
+    exposure = args.display_exposure if args.display_exposure is not None else (
+        "auto" if linear else 1.0)
+    gamma = args.display_gamma if args.display_gamma is not None else (2.2 if linear else 1.0)
+    return exposure, gamma
 
 
 def _fraction(text: str) -> float:
@@ -210,9 +233,10 @@ def run_fit(args: argparse.Namespace) -> int:
         floats = [t.astype(np.float32) / np.iinfo(t.dtype).max for t in targets]
         from .outputs import write_outputs
 
+        exposure, display_gamma = _display_settings(args, targets)
         with dr.interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
-            write_outputs(out, result, floats, spec=spec,
-                          cameras=cameras if args.camera else None,
+            write_outputs(out, result, floats, spec=spec, exposure=exposure,
+                          gamma=display_gamma, cameras=cameras if args.camera else None,
                           target_files=args.target,
                           extra={"solver": args.solver, "seed": args.seed, "mode": mode,
                                  "stopping": {"steps": args.steps, "patience": args.patience,

@@ -16,6 +16,13 @@
   `loss.png` (loss curve), `progress.gif` (renders of view 0 during the fit),
   `fitted_view{k}.png` and `initial_view{k}.png`.
 
+`comparison.png` and `progress.gif` are for the eye: they go through the display mapping
+`clip(exposure · x, 0, 1) ** (1/gamma)` (`report.display`; `exposure="auto"` maps the 99th
+percentile of the targets to 1), recorded under `display` in `result.json`. The default
+(1, 1) shows values as they are, right for 8-bit display-referred targets; linear data
+(16-bit photos) wants `"auto"` and 2.2. The renders `*_view{k}.png` are written as
+`diffrast render` writes them (unmapped), and nothing of the fit depends on the mapping.
+
 All writers are atomic (`diffrast.save_image`, `save_gif`, `dump_scene_file`), and the set
 is too: it is staged in a hidden folder and moved into place with `result.json` last (see
 `write_outputs`).
@@ -91,8 +98,12 @@ _STAGING = ".partial-"
 
 
 def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | None = None,
-                  cameras=None, target_files=None, extra: dict | None = None) -> dict:
+                  cameras=None, target_files=None, extra: dict | None = None,
+                  exposure: float | str = 1.0, gamma: float = 1.0) -> dict:
     """Write the output folder (see the module docstring); returns `{what: path}`.
+
+    `exposure` (> 0, or `"auto"`) and `gamma` (> 0) are the display mapping of
+    `comparison.png` and `progress.gif` (see the module docstring).
 
     `targets` are the target images (`[H W 3|4]` arrays or `fitting.Target`s, one per view);
     `spec` the initial scene file (its non-free values are kept in `fitted.toml`; None: no
@@ -112,8 +123,10 @@ def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | No
         shutil.rmtree(stale, ignore_errors=True)
     staging = Path(tempfile.mkdtemp(dir=folder, prefix=_STAGING))
     try:
-        staged = _write_all(staging, folder, result, spec, _images(targets), cameras=cameras,
-                            target_files=target_files, extra=extra)
+        images = _images(targets)
+        shown = _display(images, exposure, gamma)
+        staged = _write_all(staging, folder, result, spec, images, cameras=cameras,
+                            target_files=target_files, extra=extra, shown=shown)
         paths = {}
         named = set(staged.values())
         for p in sorted(staging.iterdir()):  # files beside a mesh (an OBJ's .mtl and texture)
@@ -127,13 +140,28 @@ def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | No
         shutil.rmtree(staging, ignore_errors=True)
 
 
+def _display(targets, exposure, gamma) -> dict:
+    """The `display` record: `exposure` (resolved), `gamma`, how `exposure` was chosen."""
+    if isinstance(exposure, str):
+        if exposure != "auto":
+            raise ValueError(f"write_outputs(exposure=...) must be a number > 0 or 'auto'; "
+                             f"got {exposure!r}")
+        value, rule = report.auto_exposure(targets), (
+            f"auto: the {report.AUTO_PERCENTILE:g}th percentile of the targets maps to 1")
+    else:
+        value, rule = float(exposure), "given"
+    report.display(np.zeros((1, 1, 3)), value, gamma)  # validates both
+    return OrderedDict(exposure=value, gamma=float(gamma), exposure_rule=rule,
+                       applies_to=["comparison.png", "progress.gif"])
+
+
 def _images(targets) -> list[np.ndarray]:
     return [np.asarray(t.rgb) if isinstance(t, ft.Target) else np.asarray(t)[..., :3]
             for t in targets]
 
 
 def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec | None, targets, *,
-               cameras, target_files, extra) -> dict:
+               cameras, target_files, extra, shown) -> dict:
     """`write_outputs`' files, written into `folder`; references point into `final`."""
     params = result.params
     cameras = list(cameras) if cameras is not None else [None] * len(result.renders)
@@ -159,13 +187,16 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec 
             dr.save_image(p, np.clip(img, 0, 1))
             paths[f"{tag}_view{k}"] = p
     paths["comparison"] = folder / "comparison.png"
+    exposure, gamma = shown["exposure"], shown["gamma"]
     dr.save_image(paths["comparison"], report.comparison(
-        targets, result.initial_renders, result.renders))
+        targets, result.initial_renders, result.renders, exposure=exposure, gamma=gamma))
     paths["loss"] = folder / "loss.png"
     dr.save_image(paths["loss"], report.loss_plot(result.losses, result.stage_ends))
     paths["progress"] = folder / "progress.gif"
     frames = result.frames or [report.to_uint8(result.initial_renders[0]),
                                report.to_uint8(result.renders[0])]
+    if (exposure, gamma) != (1.0, 1.0):  # the frames are 8-bit already: mapped from those
+        frames = [report.to_uint8(report.display(f, exposure, gamma)) for f in frames]
     frames = frames + [frames[-1]] * 5  # hold the last frame
     dr.save_gif(paths["progress"], np.stack(frames), fps=8)
     unc = result.uncertainty
@@ -182,6 +213,7 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec 
         standard_errors=None if unc is None else OrderedDict(
             method="cov = s2 (J^T J)^-1 at the optimum, delta method to user units",
             s2=_finite(unc.s2), residuals=unc.m, parameters=unc.n, rank=unc.rank),
+        display=shown,
         loss_history=result.losses,
         stage_ends=result.stage_ends,
         fitted=fitted.to_dict() if spec is not None else None,
