@@ -22,6 +22,10 @@ from . import lie as lie
 from . import losses as losses
 from . import solvers as solvers
 from . import synthetic as synthetic
+from ._warnings import FitWarning as FitWarning
+from ._warnings import IdentifiabilityWarning as IdentifiabilityWarning
+from ._warnings import NoiseModelWarning as NoiseModelWarning
+from ._warnings import StartValueWarning as StartValueWarning
 from .fitter import Estimate as Estimate
 from .fitter import FitResult as FitResult
 from .fitter import as_solver as as_solver
@@ -43,7 +47,6 @@ from .reparam import Additive as Additive
 from .reparam import Logit as Logit
 from .reparam import LogScale as LogScale
 from .reparam import Rigid as Rigid
-from .reparam import StartValueWarning as StartValueWarning
 from .reparam import UnitDirection as UnitDirection
 from .solvers import SOLVERS as SOLVERS
 from .solvers import make_solver as make_solver
@@ -52,7 +55,7 @@ from .uncertainty import standard_errors as standard_errors
 
 __all__ = [
     "Additive", "as_solver", "Aux", "Estimate", "evaluate", "fit", "fit_objective",
-    "FitResult", "Free", "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
+    "FitResult", "FitWarning", "IdentifiabilityWarning", "NoiseModelWarning", "Free", "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
     "Objective", "Params", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
     "solvers", "standard_errors", "StartValueWarning", "synthesize", "synthetic", "Target", "trace_count",
     "Uncertainty", "UnitDirection",

@@ -96,7 +96,8 @@ class FitResult:
     every step's loss over all stages (`stage_ends`: step counts where stages ended);
     `frames` uint8 renders of view 0 during the fit; `renders`/`initial_renders` RGB images
     per view at `y`/`y0`; `steps`, `stopped`, `result`, `solver`, `seconds`;
-    `uncertainty` (`fitting.Uncertainty`, or None); `start_losses` the multi-start losses.
+    `uncertainty` (`fitting.Uncertainty`, or None; its checks: `warnings`); `start_losses`
+    the multi-start losses.
     `stopped` says why the fit ended; `converged` is True only for the stops in
     `fitting.driver.SUCCESS` (a solver convergence test or a plateau), never for
     `"max_steps"`, `"nan"`, `"diverged"` or `"interrupted"`.
@@ -142,6 +143,13 @@ class FitResult:
     @property
     def converged(self) -> bool:
         return self.stopped in driver.SUCCESS
+
+    @property
+    def warnings(self) -> tuple:
+        """The checks of the standard errors (`fitting.Uncertainty.warnings`: identifiability
+        and noise model), as `FitWarning` instances (`str(w)` the message); `fit` has issued
+        them as Python warnings. Empty when no uncertainty was computed."""
+        return () if self.uncertainty is None else tuple(self.uncertainty.warnings)
 
     def values(self, y=None) -> dict[str, float]:
         """`{label: value}` in user units at `y` (default: the fitted point)."""
@@ -237,6 +245,11 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     `patience`/`min_improvement`
     stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
     the stage's first loss. `callback(step, y, loss, aux)` runs after every step.
+    With `uncertainty` (the default) the standard errors are computed at the end and their
+    checks are issued as warnings (`fitting.IdentifiabilityWarning` when the targets do not
+    determine some parameters separately, `fitting.NoiseModelWarning` when the residuals
+    are far from the noise the errors assume; `fitting.uncertainty`) and kept in
+    `FitResult.warnings`.
     """
     start = time.perf_counter()
     name, solver_obj = _solver(solver)
@@ -327,7 +340,9 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
         rJ = driver.final_jacobian(last)
         r, J = rJ if rJ is not None else jacobian(obj, y)
         unc = from_jacobian(params, y, r, J, obj.effective_count(),
-                            quantization=obj.quantization(last.aux))
+                            quantization=obj.quantization(last.aux),
+                            layout=obj.residual_layout())
+        unc.warn(stacklevel=4)  # IdentifiabilityWarning / NoiseModelWarning, once per fit
     to_np = lambda aux: [np.asarray(jax.device_get(x)) for x in aux.rgb]  # noqa: E731
     return FitResult(objective=obj, solver=name, y0=y_init, y=np.asarray(y, np.float64),
                      initial_loss=float(initial_aux.loss), loss=float(last.loss),

@@ -296,6 +296,23 @@ class Objective(eqx.Module):
                 m += h * w
         return m
 
+    def residual_layout(self) -> tuple[tuple[int, int, int, int], ...]:
+        """`((offset, h, w, c), ...)`: the residual vector as images, in order: per view the
+        colour residuals (one image per pyramid level, coarse to fine) and the silhouette
+        residuals (`c = 1`) when there are any. Used for the spatially correlated standard
+        errors (`fitting.uncertainty`); the blocks cover `num_residuals` exactly."""
+        out, offset = [], 0
+        for t in self.targets:
+            h, w = t.rgb.shape[:2]
+            for k in reversed(range(self.loss.pyramid_levels)):
+                hk, wk = -(-h // 2**k), -(-w // 2**k)
+                out.append((offset, hk, wk, 3))
+                offset += 3 * hk * wk
+            if t.mask is not None and self.loss.silhouette:
+                out.append((offset, h, w, 1))
+                offset += h * w
+        return tuple(out)
+
     def quantization(self, aux: Aux) -> tuple[np.ndarray, np.ndarray] | None:
         """`(x, scale)` (`[m]` each) for the standard errors' rounding term: `x` the render at
         the fit in quantisation steps of the target (the continuous value the target rounded)

@@ -42,17 +42,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from . import lie
+from ._warnings import StartValueWarning
 
 __all__ = ["Additive", "LogScale", "Logit", "Rigid", "UnitDirection", "RIGID_MODES", "MARGIN",
            "StartValueWarning"]
 
 RIGID_MODES = ("full", "rotation", "translation")
 MARGIN = 1e-3
-
-
-class StartValueWarning(UserWarning):
-    """A free value does not start exactly where the scene has it (`Logit(clip=True)` moved
-    entries at 0 or 1 inside the interval); the message names the parameter."""
 
 
 def _shown(x) -> str:

@@ -39,7 +39,7 @@ def test_a_dark_linear_comparison_is_visible_with_the_display_mapping():
     e = report.auto_exposure(target)
     shown = report.comparison(target, target, fitted, exposure=e, gamma=2.2)
     # The target panel (left, below the label strip) is dark as is and bright when mapped.
-    panel = lambda img, top: img[top:top + 128, :128].mean() / 255  # noqa: E731
+    panel = lambda img, top: img[top:top + 128, :128].mean() / 255
     assert panel(plain, 16) < 0.05
     assert panel(shown, 28) > 0.6
     assert shown.shape[0] == plain.shape[0] + 12  # one more label line says how it is shown

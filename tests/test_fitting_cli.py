@@ -51,8 +51,10 @@ def test_fit_end_to_end(files, capsys):
     assert result["final_loss"] < result["initial_loss"]
     assert result["free"] == ["material.ka", "material.kd", "material.ks", "material.shininess"]
     ks = result["parameters"]["material.ks"]
-    assert set(ks) == {"initial", "value", "stderr", "unit"}
     assert ks["initial"] == pytest.approx(0.25)
+    assert result["warnings"] == [], result["warnings"]  # well posed, noise = rounding
+    assert result["standard_errors"]["rank"] == 4 and result["standard_errors"]["unidentified"] == []
+    assert set(ks) == {"initial", "value", "stderr", "unit", "stderr_spatial"}
     assert abs(ks["value"] - 0.4) < 0.02  # 8-bit target: close, not exact
     assert isinstance(result["wall_time_s"], float) and result["loss_history"]
     fitted = sf.load_scene_file(out / "fitted.toml")
@@ -62,6 +64,30 @@ def test_fit_end_to_end(files, capsys):
     assert dr.load_image(out / "comparison.png").shape[1] > 4 * SIZE
     stdout = captured.out + capsys.readouterr().out
     assert "material.ks" in stdout and str(out) in stdout
+
+
+@pytest.mark.slow
+def test_unidentifiable_parameters_are_reported_on_stderr_and_in_result_json(tmp_path, capsys):
+    # ks = 0: kd and the point light's intensity only enter as their product.
+    lambertian = _scene(ks=0.0)
+    scene, settings = sf.build_scene(lambertian)
+    dr.save_image(tmp_path / "target.png", np.asarray(dr.render(scene, settings).rgb))
+    sf.dump_scene_file(_scene(ks=0.0, kd=0.5), tmp_path / "initial.toml")
+    out = tmp_path / "out"
+    code = cli.main(["fit", str(tmp_path / "initial.toml"), "--target",
+                     str(tmp_path / "target.png"), "--free", "material.kd,light[1].intensity",
+                     "--steps", "10", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code in (0, 3), err
+    line = next(x for x in err.splitlines() if "not identifiable" in x)
+    assert line.startswith("diffrast: warning: not identifiable")
+    assert "material.kd" in line and "lights[1].intensity" in line
+    result = json.loads((out / "result.json").read_text())
+    assert [w["kind"] for w in result["warnings"]] == ["IdentifiabilityWarning"]
+    assert sorted(result["standard_errors"]["unidentified"][0]) == ["lights[1].intensity",
+                                                                    "material.kd"]
+    assert result["standard_errors"]["rank"] == 1
+    assert result["parameters"]["material.kd"]["stderr"] is None  # inf: unidentifiable
 
 
 @pytest.mark.slow

@@ -25,10 +25,12 @@ differs from its camera, an unknown free parameter).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import sys
 import time
 import tomllib
+import warnings
 from pathlib import Path
 from collections.abc import Sequence
 
@@ -202,7 +204,8 @@ def run_fit(args: argparse.Namespace) -> int:
         scene, settings = scene_from_spec(spec)
         scene, free = parse_free(args.free, scene)
         views = [camera_from_spec(c) for c in cameras] if args.camera else [None] * len(targets)
-        params = ft.Params.create(scene, free, cameras=views)
+        with _recording() as noted:
+            params = ft.Params.create(scene, free, cameras=views)
     except sf.SceneFileError as e:
         _error(f"{args.scene}: {e}")
         return 2
@@ -222,12 +225,16 @@ def run_fit(args: argparse.Namespace) -> int:
           f"{len(targets)} target(s) with {args.solver}, {mode} mode")
     solver = ft.make_solver(args.solver, rtol=args.rtol, atol=args.atol,
                             learning_rate=args.learning_rate)
-    result = ft.fit(scene, [ft.Target(t, camera=v) for t, v in zip(targets, views)], free,
-                    solver, settings=settings,
-                    loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust),
-                    steps=args.steps, seed=args.seed, patience=args.patience,
-                    min_improvement=args.min_improvement,
-                    starts=args.starts if args.starts > 1 else None)
+    for w in noted:  # start values moved (texels at 0 or 1): before the fit, once
+        print(f"{PROG}: warning: {w}", file=sys.stderr)
+    with _recording() as during:  # the same again from fit's own Params, and the checks
+        result = ft.fit(scene, [ft.Target(t, camera=v) for t, v in zip(targets, views)],
+                        free, solver, settings=settings,
+                        loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust),
+                        steps=args.steps, seed=args.seed, patience=args.patience,
+                        min_improvement=args.min_improvement,
+                        starts=args.starts if args.starts > 1 else None)
+    found = _unique(noted + during + list(result.warnings))
     out = Path(args.output)
     try:
         floats = [t.astype(np.float32) / np.iinfo(t.dtype).max for t in targets]
@@ -236,7 +243,8 @@ def run_fit(args: argparse.Namespace) -> int:
         exposure, display_gamma = _display_settings(args, targets)
         with dr.interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
             write_outputs(out, result, floats, spec=spec, exposure=exposure,
-                          gamma=display_gamma, cameras=cameras if args.camera else None,
+                          gamma=display_gamma, warnings=found,
+                          cameras=cameras if args.camera else None,
                           target_files=args.target,
                           extra={"solver": args.solver, "seed": args.seed, "mode": mode,
                                  "stopping": {"steps": args.steps, "patience": args.patience,
@@ -253,7 +261,36 @@ def run_fit(args: argparse.Namespace) -> int:
     print(f"{result.steps} steps ({result.stopped}), loss {result.initial_loss:.4g} -> "
           f"{result.loss:.4g}, {result.seconds:.1f} s")
     print(f"wrote {out}/ (result.json, fitted.toml, comparison.png, loss.png, progress.gif)")
+    if result.stopped != "interrupted":  # after Ctrl-C: the one line of _fit_exit_code only
+        for w in found[len(_unique(noted)):]:
+            print(f"{PROG}: warning: {w}", file=sys.stderr)
     return _fit_exit_code(result)
+
+
+@contextlib.contextmanager
+def _recording():
+    """Collect the `fitting.FitWarning`s issued in the block (a list, filled on exit; other
+    warnings pass through to Python's usual handling)."""
+    found: list = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ft.FitWarning)
+        yield found
+    for item in caught:
+        if issubclass(item.category, ft.FitWarning):
+            found.append(item.message)
+        else:
+            warnings.showwarning(item.message, item.category, item.filename, item.lineno)
+
+
+def _unique(items) -> list:
+    """`FitWarning`s without repeats (same category and message), in order."""
+    seen, out = set(), []
+    for w in items:
+        key = (type(w), str(w))
+        if key not in seen:
+            seen.add(key)
+            out.append(w)
+    return out
 
 
 EXIT_NOT_CONVERGED = 3

@@ -3,7 +3,10 @@
 `write_outputs(folder, result, targets, spec=..., ...)` writes
 
 * `result.json` — solver, iterations, why it stopped, final and initial loss, loss history,
-  wall time, every free value (initial, fitted, standard error; `null` when unidentifiable)
+  wall time, `warnings` (identifiability, noise model, start values: `kind` and `message`,
+  see `fitting.uncertainty`), the checks behind them under `standard_errors` (`condition`,
+  `unidentified`, `stderr_factor`, residual and rounding RMS), every free value (initial,
+  fitted, standard error, spatially correlated standard error; `null` when unidentifiable)
   under its path label (`model.translation`, `lights[1].position`, `camera.fov_y`), the
   fitted scene (`fitted`, the scene-file dict), the cameras of every view, and the names of
   the files below;
@@ -66,13 +69,17 @@ def _finite(x: float):
 
 
 def parameter_table(result: FitResult) -> "OrderedDict[str, dict]":
-    """`{name: {"initial", "value", "stderr", "unit"}}` per user-facing value of the fit
-    (`model.translation`, `lights[1].position`, `material.ks`, …; vectors as lists)."""
+    """`{name: {"initial", "value", "stderr", "unit"[, "stderr_spatial"]}}` per user-facing
+    value of the fit (`model.translation`, `lights[1].position`, `material.ks`, …; vectors
+    as lists; `stderr_spatial`: see `fitting.uncertainty`, when computed)."""
     params = result.params
     value = np.asarray(params.user_vector(jnp.asarray(result.y, params.dtype)), np.float64)
     initial = np.asarray(params.user_vector(jnp.asarray(result.y0, params.dtype)), np.float64)
-    stderr = (np.full(value.shape, np.nan) if result.uncertainty is None
-              else np.asarray(result.uncertainty.stderr, np.float64))
+    unc = result.uncertainty
+    stderr = (np.full(value.shape, np.nan) if unc is None
+              else np.asarray(unc.stderr, np.float64))
+    spatial = (None if unc is None or unc.stderr_spatial is None
+               else np.asarray(unc.stderr_spatial, np.float64))
     table: OrderedDict[str, dict] = OrderedDict()
     for name, shape, sl in params.parts():
         se = [None if result.uncertainty is None else _finite(v) for v in stderr[sl]]
@@ -81,8 +88,11 @@ def parameter_table(result: FitResult) -> "OrderedDict[str, dict]":
             unit = "RGB factor >= 0 (the light's RGB intensity is color * intensity)"
         entry = {"initial": initial[sl].tolist(), "value": value[sl].tolist(), "stderr": se,
                  "unit": unit}
+        if spatial is not None:
+            entry["stderr_spatial"] = [_finite(v) for v in spatial[sl]]
         if shape == ():
-            entry.update({k: entry[k][0] for k in ("initial", "value", "stderr")})
+            entry.update({k: entry[k][0] for k in ("initial", "value", "stderr",
+                                                   "stderr_spatial") if k in entry})
         table[name] = entry
     return table
 
@@ -99,8 +109,12 @@ _STAGING = ".partial-"
 
 def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | None = None,
                   cameras=None, target_files=None, extra: dict | None = None,
-                  exposure: float | str = 1.0, gamma: float = 1.0) -> dict:
+                  exposure: float | str = 1.0, gamma: float = 1.0,
+                  warnings=None) -> dict:
     """Write the output folder (see the module docstring); returns `{what: path}`.
+
+    `warnings`: the `fitting.FitWarning`s to record under `warnings` in `result.json`
+    (None: the fit's own, `result.warnings`).
 
     `exposure` (> 0, or `"auto"`) and `gamma` (> 0) are the display mapping of
     `comparison.png` and `progress.gif` (see the module docstring).
@@ -126,7 +140,8 @@ def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | No
         images = _images(targets)
         shown = _display(images, exposure, gamma)
         staged = _write_all(staging, folder, result, spec, images, cameras=cameras,
-                            target_files=target_files, extra=extra, shown=shown)
+                            target_files=target_files, extra=extra, shown=shown,
+                            warnings=warnings)
         paths = {}
         named = set(staged.values())
         for p in sorted(staging.iterdir()):  # files beside a mesh (an OBJ's .mtl and texture)
@@ -161,7 +176,7 @@ def _images(targets) -> list[np.ndarray]:
 
 
 def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec | None, targets, *,
-               cameras, target_files, extra, shown) -> dict:
+               cameras, target_files, extra, shown, warnings) -> dict:
     """`write_outputs`' files, written into `folder`; references point into `final`."""
     params = result.params
     cameras = list(cameras) if cameras is not None else [None] * len(result.renders)
@@ -212,7 +227,17 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec 
         parameters=parameter_table(result),
         standard_errors=None if unc is None else OrderedDict(
             method="cov = s2 (J^T J)^-1 at the optimum, delta method to user units",
-            s2=_finite(unc.s2), residuals=unc.m, parameters=unc.n, rank=unc.rank),
+            s2=_finite(unc.s2), residuals=unc.m, parameters=unc.n, rank=unc.rank,
+            condition=_finite(unc.condition),
+            unidentified=[list(g) for g in unc.unidentified],
+            stderr_factor=_finite(unc.stderr_factor),
+            spatial_method=None if unc.stderr_spatial is None else (
+                f"sandwich A S A^T, 2-D Bartlett kernel over neighbouring pixels (bandwidth "
+                f"up to {unc.bandwidth} px): stderr_spatial per parameter"),
+            residual_rms=_finite(unc.residual_rms),
+            rounding_rms=_finite(unc.quantization_rms)),
+        warnings=[OrderedDict(kind=type(w).__name__, message=str(w))
+                  for w in (result.warnings if warnings is None else warnings)],
         display=shown,
         loss_history=result.losses,
         stage_ends=result.stage_ends,
