@@ -141,6 +141,7 @@ def test_a_well_posed_synthetic_fit_is_silent(light_fit):
     params, image, _, fit = light_fit
     rng = np.random.default_rng(2)
     targets = {"8-bit": np.round(np.clip(image, 0, 1) * 255).astype(np.uint8),
+               "16-bit": np.round(np.clip(image, 0, 1) * 65535).astype(np.uint16),
                "noisy 8-bit": np.round(np.clip(image + rng.normal(0, 0.01, image.shape), 0, 1)
                                        * 255).astype(np.uint8),
                "float": image + rng.normal(0, 0.01, image.shape)}

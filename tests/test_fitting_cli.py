@@ -156,6 +156,8 @@ def test_size_mismatch_is_a_usage_error(files, tmp_path, capsys):
     (["--free", "material", "--display-exposure", "0"], "argument --display-exposure"),
     (["--free", "material", "--display-exposure", "bright"], "argument --display-exposure"),
     (["--free", "material", "--display-gamma", "-2.2"], "argument --display-gamma"),
+    (["--free", "material", "--silhouette-weight", "-1"], "argument --silhouette-weight: "
+                                                           "must be a finite number >= 0"),
 ])
 def test_bad_arguments_are_usage_errors(files, tmp_path, capsys, args, message):
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
@@ -173,22 +175,25 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
         pass
 
     def fake_fit(scene, targets, free, solver, **kw):
-        seen.update(kw, rtol=solver.rtol, atol=solver.atol)
+        seen.update(kw, rtol=solver.rtol, atol=solver.atol,
+                    silhouette_weight=float(kw["loss"].silhouette_weight))
         raise Stop("stop here")
 
     monkeypatch.setattr(ft, "fit", fake_fit)
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      "--free", "material", "--rtol", "1e-3", "--atol", "2e-5",
-                     "--min-improvement", "0.01", "--patience", "4", "-o",
-                     str(tmp_path / "o")])
+                     "--min-improvement", "0.01", "--patience", "4",
+                     "--silhouette-weight", "0", "-o", str(tmp_path / "o")])
     assert code == 1 and "stop here" in capsys.readouterr().err
     assert (seen["rtol"], seen["atol"]) == (1e-3, 2e-5)
     assert (seen["min_improvement"], seen["patience"]) == (0.01, 4)
+    assert seen["silhouette_weight"] == 0.0
     seen.clear()
     cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
               "--free", "material", "-o", str(tmp_path / "o")])
     capsys.readouterr()
     assert (seen["rtol"], seen["atol"], seen["min_improvement"]) == (1e-6, 1e-8, 1e-5)
+    assert seen["silhouette_weight"] == pytest.approx(0.1)
 
 
 def test_missing_target_and_camera_files(files, tmp_path, capsys):

@@ -6,20 +6,50 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
-[--starts K] [--patience N] [--min-improvement F] [--rtol R] [--atol A] [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L]
-[--robust l2|huber|cauchy] -o OUTDIR`
+[--starts K] [--patience N] [--min-improvement F] [--rtol R] [--atol A]
+[--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L] [--robust l2|huber|cauchy]
+[--silhouette-weight W] [--display-exposure E|auto] [--display-gamma G] -o OUTDIR`
 
 The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG, RGB or RGBA
-(alpha = mask, which adds silhouette residuals); with `--camera`, the k-th file's `[camera]`
-table is the k-th target's camera (default: the scene's camera for all; only the scene's
-camera can be free). `--free` names (see `fitting.app.free`) become `fitting.Free`
-selections once; the fit is `fitting.fit`. `--mode auto` fits in soft mode when the pose or
-the camera is free (silhouettes need it), in the scene's own mode otherwise. `--starts K`
-runs K starts (the initial guess and K−1 random perturbations from `--seed`) together
-(`jax.lax.map`) and keeps the best. Outputs: see `fitting.app.outputs`. Return codes: 0 a
-converged fit, 3 a fit that did not converge, 130 interrupted, 1 an output could not be
-written, 2 a usage error (invalid scene or camera file, unreadable target, a target whose size
-differs from its camera, an unknown free parameter).
+(alpha = mask, which adds silhouette residuals of weight `--silhouette-weight`); with
+`--camera`, the k-th file's `[camera]` table is the k-th target's camera (default: the
+scene's camera for all; only the scene's camera can be free). `--free` names (see
+`fitting.app.free`) become `fitting.Free` selections once; the fit is `fitting.fit`. `--mode
+auto` fits in soft mode when the pose or the camera is free (silhouettes need it), in the
+scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
+perturbations from `--seed`) together (`jax.lax.map`) and keeps the best.
+
+Stopping: at most `--steps`; the solver's Cauchy test with `--rtol`/`--atol` (`converged`);
+`--patience` steps without a relative improvement of `--min-improvement` (`plateau`).
+Report images: `--display-exposure`/`--display-gamma` map `comparison.png` and
+`progress.gif` only (default 1/1 for 8-bit targets, `auto`/2.2 when a target is 16-bit,
+usually linear data; see `fitting.app.outputs`). Warnings (`diffrast: warning: …` on
+stderr, and `warnings` in `result.json`): parameters the targets do not determine
+separately, residuals far from independent noise (standard errors likely too small, by the
+factor given), start values moved off 0/1 (`fitting.uncertainty`, `fitting.FitWarning`).
+
+Defaults that fight a Lambertian set-up (`DEFAULTS_NOTE`, also in `diffrast fit --help`):
+the scene file's defaults are a Phong scene, so a matte object under one light needs
+
+* no ambient light: the default `[[light]]` list has an ambient light (0.2; 0.25 in the
+  built-in scene) and `ka = 0.1`, which add `ka·I_a·C` everywhere; give your own `[[light]]`
+  list or `ka = 0`;
+* `ks = 0`: the default `ks = 0.4`, `shininess = 32` add highlights a matte photo does not
+  have. A freed coefficient cannot start at exactly 0 (an error says so): keep `ks` fixed
+  at 0 and free `material.kd` (and colours, lights) by name instead of the `material` group,
+  which frees `ka`, `kd`, `ks` and `shininess`;
+* one scale: without specular and ambient terms, `kd`, the material colour and a light's
+  intensity (or colour) only enter as a product, so free one of them (the fit warns
+  otherwise, `fitting.IdentifiabilityWarning`);
+* `--silhouette-weight 0` when an RGBA target's alpha is only a region of interest: by
+  default (0.1) the alpha also adds silhouette residuals `alpha − mask`;
+* a point light at (2, 2, 2) (built-in scene: (3, 4, 3)) with no attenuation; use a
+  `directional` light for distant illumination.
+
+Outputs: see `fitting.app.outputs`. Return codes: 0 a converged fit, 3 a fit that did not
+converge, 130 interrupted, 1 an output could not be written, 2 a usage error (invalid scene
+or camera file, unreadable target, a target whose size differs from its camera, an unknown
+free parameter, a free coefficient on a bound of its range).
 """
 
 from __future__ import annotations
@@ -27,6 +57,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import math
 import sys
 import time
 import tomllib
@@ -88,6 +119,9 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
                    help="Gaussian pyramid levels of the colour residuals (1)")
     p.add_argument("--robust", choices=("l2", "huber", "cauchy"), default="l2",
                    help="residual loss (l2)")
+    p.add_argument("--silhouette-weight", type=_non_negative, default=0.1, metavar="W",
+                   help="weight of the silhouette residuals (alpha - mask) of RGBA targets, "
+                        ">= 0; 0 uses the alpha channel as a mask only (0.1)")
     p.add_argument("--learning-rate", type=positive_float, default=0.02, metavar="LR",
                    help="adam's learning rate (0.02)")
     p.add_argument("--display-exposure", type=_exposure, default=None, metavar="E|auto",
@@ -114,6 +148,17 @@ def _display_settings(args, targets) -> tuple[float | str, float]:
         "auto" if linear else 1.0)
     gamma = args.display_gamma if args.display_gamma is not None else (2.2 if linear else 1.0)
     return exposure, gamma
+
+
+def _non_negative(text: str) -> float:
+    """argparse `type=`: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
 
 
 def _fraction(text: str) -> float:
@@ -230,7 +275,8 @@ def run_fit(args: argparse.Namespace) -> int:
     with _recording() as during:  # the same again from fit's own Params, and the checks
         result = ft.fit(scene, [ft.Target(t, camera=v) for t, v in zip(targets, views)],
                         free, solver, settings=settings,
-                        loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust),
+                        loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust,
+                                           silhouette_weight=args.silhouette_weight),
                         steps=args.steps, seed=args.seed, patience=args.patience,
                         min_improvement=args.min_improvement,
                         starts=args.starts if args.starts > 1 else None)
@@ -353,9 +399,23 @@ def run_demo(args: argparse.Namespace) -> int:
     return _fit_exit_code(result)
 
 
+DEFAULTS_NOTE = """\
+defaults vs a Lambertian set-up: the scene file's defaults are a Phong scene. For a matte
+object under one light: remove the ambient light (default [[light]] list: ambient 0.2 with
+ka = 0.1) or set ka = 0; set ks = 0 (default 0.4, shininess 32) and free material.kd by
+name (the 'material' group also frees ka, ks, shininess, and a freed coefficient cannot
+start at exactly 0); free only one of kd, the material colour and a light's intensity or
+colour (without specular and ambient they enter as one product; the fit warns); give
+--silhouette-weight 0 when an RGBA target's alpha only marks the region to compare
+(default 0.1 adds silhouette residuals). Report images of 16-bit (linear) targets are
+shown with --display-exposure auto --display-gamma 2.2 by default."""
+
+
 def add_fit_command(sub) -> None:
     """Add `fit` to a `diffrast.cli` subparsers object."""
-    p = sub.add_parser("fit", help="fit free scene values to target images")
+    p = sub.add_parser("fit", help="fit free scene values to target images",
+                       epilog=DEFAULTS_NOTE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     dcli.add_common_flags(p)
     add_fit_arguments(p)
     p.set_defaults(func=run_fit)
