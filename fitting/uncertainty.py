@@ -244,6 +244,16 @@ def _and(names) -> str:
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
+_LISTED = 8
+
+
+def _listed(items, sep: str = ", ") -> str:
+    """The first `_LISTED` items joined by `sep`, then how many more."""
+    items = list(items)
+    more = len(items) - _LISTED
+    return sep.join(items[:_LISTED]) + (f"{sep}and {more} more" if more > 0 else "")
+
+
 def _identifiability(names, w, V, keep, condition) -> tuple[tuple, list]:
     groups, messages = [], []
     weak = np.flatnonzero(w <= max(float(w.max()), 0.0) / CONDITION_LIMIT)
@@ -256,14 +266,22 @@ def _identifiability(names, w, V, keep, condition) -> tuple[tuple, list]:
     rank, n = int(keep.sum()), len(w)
     how = (f"JᵀJ has rank {rank} of {n}" if rank < n else
            f"the condition number of JᵀJ is {condition:.1e}")
-    parts = "; ".join(_and(g) for g in groups)
+    alone = [g[0] for g in groups if len(g) == 1]
+    together = [g for g in groups if len(g) > 1]
+    said = []
+    if alone:
+        said.append(f"{_listed(alone)} (changing {'it' if len(alone) == 1 else 'each'} "
+                    f"alone leaves the renders (almost) unchanged: not seen, or too weakly)")
+    if together:
+        said.append(f"{_listed([_and(g) for g in together], sep='; ')} separately (a change "
+                    f"along {'that direction' if len(together) == 1 else 'those directions'} "
+                    f"leaves the renders (almost) unchanged, as for values that only enter as "
+                    f"a product, like a material's kd and a light's intensity when ks = 0)")
     messages.append(IdentifiabilityWarning(
-        f"not identifiable: the targets do not determine {parts} separately ({how}): a "
-        f"change along {'that direction' if len(groups) == 1 else 'those directions'} leaves "
-        f"the renders (almost) unchanged, as for two values that only enter as a product "
-        f"(a material's kd and a light's intensity when ks = 0); their values are arbitrary "
-        f"along it and their standard errors {'are inf' if rank < n else 'huge'}. Fix all "
-        f"but one of each group, or add targets that tell them apart"))
+        f"not identifiable ({how}): the targets do not determine {'; nor '.join(said)}; "
+        f"such values are arbitrary and their standard errors are "
+        f"{'inf' if rank < n else 'huge'}. Fix all but one of each group (or the unseen "
+        f"ones), or add targets that tell them apart"))
     return tuple(groups), messages
 
 
@@ -322,8 +340,8 @@ def from_jacobian(params: Params, y, r, J, m: float, quantization=None,
     stderr = np.where(unresolved, np.inf, np.sqrt(var))
     condition = float(w.max() / w.min()) if w.min() > 0 and keep.all() else float("inf")
     names = _y_names(params)
-    w_dead = np.where(dead, 0.0, w)  # a parameter that changes nothing is a weak direction
-    unidentified, found = _identifiability(names, w_dead, V, keep, condition)
+    # (a parameter that changes nothing has a zero row in C: an eigenvalue 0, found too)
+    unidentified, found = _identifiability(names, w, V, keep, condition)
     residual_rms = float(np.sqrt(r @ r / max(m, 1)))
     spatial, factor, bandwidth = None, float("nan"), 0
     if layout is not None and n <= SPATIAL_MAX_PARAMETERS and 0 < s2 < np.inf:

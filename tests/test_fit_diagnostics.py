@@ -57,6 +57,11 @@ def test_a_direction_the_residuals_do_not_see_names_its_parameters():
     unc = from_jacobian(params, params.y0(), r, J, 400.0)
     assert unc.rank == params.size and ft.uncertainty.CONDITION_LIMIT < unc.condition < np.inf
     assert "condition number" in str(unc.warnings[0])
+    J[:, 6] = 0.0  # the intensity changes nothing (say, the light is behind the object)
+    unc = from_jacobian(params, params.y0(), r, J, 400.0)
+    assert unc.unidentified == (("lights[1].intensity",),)
+    assert "not determine lights[1].intensity (changing it alone" in str(unc.warnings[0])
+    assert unc.stderr[-1] == np.inf and np.all(np.isfinite(unc.stderr[:-1]))
     J[:, 6] = rng.standard_normal(400)  # independent: silent
     unc = from_jacobian(params, params.y0(), r, J, 400.0)
     assert unc.warnings == () and unc.unidentified == () and unc.condition < 10
@@ -172,3 +177,52 @@ def test_model_misfit_warns_that_the_errors_are_too_small_and_says_by_how_much(l
     # they still understate it: the warning says "or more").
     assert np.max(error / unc.stderr) > 10
     assert np.max(error / unc.stderr_spatial) < np.max(error / unc.stderr) / 3
+
+
+@pytest.mark.slow
+def test_on_a_real_photo_the_warning_fires_and_the_spatial_errors_cover_the_error(shared_dir):
+    # DiLiGenT ball, photo 001 (16-bit linear): a Lambertian sphere under one directional
+    # light, direction and albedo colour free, saturated and shadowed pixels masked out. The
+    # residuals are misfit (the ball is shiny), so the plain standard errors are many times
+    # too small against the calibrated direction; the warning says so.
+    import json
+
+    import diffrast as dr
+
+    folder = shared_dir / "datasets" / "diligent_ball"
+    if not folder.is_dir():
+        pytest.skip("../shared/datasets/diligent_ball is not present")
+    sphere = json.loads((folder / "meta.json").read_text())["sphere_fit_from_normal_gt"]
+    true_direction = np.loadtxt(folder / "light_directions.txt")[0]
+    intensity = np.loadtxt(folder / "light_intensities.txt")[0]
+    name = (folder / "filenames.txt").read_text().split()[0]
+    image = dr.load_image_levels(folder / "images" / name)[..., :3].astype(np.float64)
+    rgb = image / 65535 / intensity
+    mask = ((dr.load_image_levels(folder / "mask.png")[..., 0] > 127)
+            & ~(image >= 65535).any(-1) & (rgb.sum(-1) > 0.02 * rgb.max()))
+    rgb = np.clip(rgb / np.percentile(rgb[mask], 99.5) * 0.9, 0, 1)
+    size = image.shape[0]
+    centre = jnp.array([sphere["cx_col"] + 0.5 - size / 2, size / 2 - sphere["cy_row"] - 0.5,
+                        0.0])
+    ball = dr.icosphere(5, sphere["radius_px"], dtype=jnp.float64)
+    camera = dr.OrthographicCamera(jnp.array([0.0, 0.0, 500.0]), jnp.zeros(3),
+                                   height_world=float(size), near=1.0, far=1000.0,
+                                   width=size, height=size)
+    light = dr.DirectionalLight(jnp.asarray(true_direction + np.array([0.1, -0.05, 0.0])))
+    scene = dr.Scene(dr.Mesh(ball.vertices + centre, ball.faces), camera, (light,),
+                     dr.Material(color=(0.5, 0.5, 0.5), ka=0.0, kd=1.0, ks=0.0))
+    free = [ft.Free(lambda s: s.lights[0].direction, ft.UnitDirection),
+            ft.Free(lambda s: s.material.color, ft.Logit)]
+    with pytest.warns(ft.NoiseModelWarning, match="too small"):
+        result = ft.fit(scene, [ft.Target(rgb, mask=mask.astype(np.float64), levels=65535)],
+                        free, ft.make_solver("lm"), loss=ft.LossConfig(silhouette_weight=0.0),
+                        settings=dr.RenderSettings(mode="hard", shading="phong"), steps=30,
+                        progress=False)
+    estimate = result.estimates["lights[0].direction"]
+    error = np.abs(estimate.value / np.linalg.norm(estimate.value) - true_direction)
+    unc = result.uncertainty
+    assert np.degrees(np.arccos(estimate.value @ true_direction /
+                                np.linalg.norm(estimate.value))) < 1.5  # a good fit, yet ...
+    assert np.max(error / estimate.stderr) > 5  # ... its plain errors are far too small
+    assert unc.stderr_factor > 5
+    assert np.max(error / unc.stderr_spatial[:3]) < 3
