@@ -166,6 +166,16 @@ def test_bad_arguments_are_usage_errors(files, tmp_path, capsys, args, message):
     assert message in capsys.readouterr().err
 
 
+def test_a_free_coefficient_at_zero_is_a_usage_error(files, tmp_path, capsys):
+    sf.dump_scene_file(_scene(ks=0.0), tmp_path / "lambertian.toml")
+    code = cli.main(["fit", str(tmp_path / "lambertian.toml"), "--target",
+                     str(files / "target.png"), "--free", "material", "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert err.startswith("diffrast: error: material.ks: initial value 0 is on the bound 0")
+    assert "keep it fixed" in err
+
+
 def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, monkeypatch):
     import fitting as ft
 
