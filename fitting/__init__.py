@@ -55,8 +55,9 @@ from .uncertainty import standard_errors as standard_errors
 
 __all__ = [
     "Additive", "as_solver", "Aux", "Estimate", "evaluate", "fit", "fit_objective",
-    "FitResult", "FitWarning", "IdentifiabilityWarning", "NoiseModelWarning", "Free", "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
+    "FitResult", "Free", "lie", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
     "Objective", "Params", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
-    "solvers", "standard_errors", "StartValueWarning", "synthesize", "synthetic", "Target", "trace_count",
+    "solvers", "standard_errors", "synthesize", "synthetic", "Target", "trace_count",
     "Uncertainty", "UnitDirection",
 ]
+__all__ += ["FitWarning", "IdentifiabilityWarning", "NoiseModelWarning", "StartValueWarning"]
