@@ -53,7 +53,8 @@ def test_fit_end_to_end(files, capsys):
     ks = result["parameters"]["material.ks"]
     assert ks["initial"] == pytest.approx(0.25)
     assert result["warnings"] == [], result["warnings"]  # well posed, noise = rounding
-    assert result["standard_errors"]["rank"] == 4 and result["standard_errors"]["unidentified"] == []
+    checks = result["standard_errors"]
+    assert checks["rank"] == 4 and checks["unidentified"] == []
     assert set(ks) == {"initial", "value", "stderr", "unit", "stderr_spatial"}
     assert abs(ks["value"] - 0.4) < 0.02  # 8-bit target: close, not exact
     assert isinstance(result["wall_time_s"], float) and result["loss_history"]
@@ -219,6 +220,8 @@ def test_missing_target_and_camera_files(files, tmp_path, capsys):
 @pytest.mark.slow
 def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, tmp_path):
     # As a user would: `diffrast fit` in a subprocess, SIGINT once a few steps are done.
+    # (Tolerances of 1e-30: adam converges in ~1800 steps, which a warm compilation cache
+    # can reach within the 15 s below.)
     import os
     import signal
     import subprocess
@@ -230,7 +233,8 @@ def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, 
     proc = subprocess.Popen(
         [sys.executable, "-m", "fitting.app", "fit", str(files / "initial.toml"), "--target",
          str(files / "target.png"), "--free", "material", "--steps", "100000000", "-o", str(out),
-         "--solver", "adam", "--patience", "100000000"],
+         "--solver", "adam", "--patience", "100000000", "--rtol", "1e-30",
+         "--atol", "1e-30"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         # The announcement comes right before the fit; then it compiles and steps. Either
