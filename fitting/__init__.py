@@ -24,6 +24,10 @@ from . import lie as lie
 from . import losses as losses
 from . import solvers as solvers
 from . import synthetic as synthetic
+from ._warnings import FitWarning as FitWarning
+from ._warnings import IdentifiabilityWarning as IdentifiabilityWarning
+from ._warnings import NoiseModelWarning as NoiseModelWarning
+from ._warnings import StartValueWarning as StartValueWarning
 from .fitter import Estimate as Estimate
 from .fitter import FitResult as FitResult
 from .fitter import as_solver as as_solver
@@ -64,3 +68,4 @@ __all__ = [
     "solvers", "standard_errors", "synthesize", "synthetic", "Target", "trace_count",
     "Uncertainty", "UnitDirection",
 ]
+__all__ += ["FitWarning", "IdentifiabilityWarning", "NoiseModelWarning", "StartValueWarning"]

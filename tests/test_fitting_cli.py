@@ -51,8 +51,11 @@ def test_fit_end_to_end(files, capsys):
     assert result["final_loss"] < result["initial_loss"]
     assert result["free"] == ["material.ka", "material.kd", "material.ks", "material.shininess"]
     ks = result["parameters"]["material.ks"]
-    assert set(ks) == {"initial", "value", "stderr", "unit"}
     assert ks["initial"] == pytest.approx(0.25)
+    assert result["warnings"] == [], result["warnings"]  # well posed, noise = rounding
+    checks = result["standard_errors"]
+    assert checks["rank"] == 4 and checks["unidentified"] == []
+    assert set(ks) == {"initial", "value", "stderr", "unit", "stderr_spatial"}
     assert abs(ks["value"] - 0.4) < 0.02  # 8-bit target: close, not exact
     assert isinstance(result["wall_time_s"], float) and result["loss_history"]
     fitted = sf.load_scene_file(out / "fitted.toml")
@@ -62,6 +65,30 @@ def test_fit_end_to_end(files, capsys):
     assert dr.load_image(out / "comparison.png").shape[1] > 4 * SIZE
     stdout = captured.out + capsys.readouterr().out
     assert "material.ks" in stdout and str(out) in stdout
+
+
+@pytest.mark.slow
+def test_unidentifiable_parameters_are_reported_on_stderr_and_in_result_json(tmp_path, capsys):
+    # ks = 0: kd and the point light's intensity only enter as their product.
+    lambertian = _scene(ks=0.0)
+    scene, settings = sf.build_scene(lambertian)
+    dr.save_image(tmp_path / "target.png", np.asarray(dr.render(scene, settings).rgb))
+    sf.dump_scene_file(_scene(ks=0.0, kd=0.5), tmp_path / "initial.toml")
+    out = tmp_path / "out"
+    code = cli.main(["fit", str(tmp_path / "initial.toml"), "--target",
+                     str(tmp_path / "target.png"), "--free", "material.kd,light[1].intensity",
+                     "--steps", "10", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code in (0, 3), err
+    line = next(x for x in err.splitlines() if "not identifiable" in x)
+    assert line.startswith("diffrast: warning: not identifiable")
+    assert "material.kd" in line and "lights[1].intensity" in line
+    result = json.loads((out / "result.json").read_text())
+    assert [w["kind"] for w in result["warnings"]] == ["IdentifiabilityWarning"]
+    assert sorted(result["standard_errors"]["unidentified"][0]) == ["lights[1].intensity",
+                                                                    "material.kd"]
+    assert result["standard_errors"]["rank"] == 1
+    assert result["parameters"]["material.kd"]["stderr"] is None  # inf: unidentifiable
 
 
 @pytest.mark.slow
@@ -78,6 +105,35 @@ def test_fit_writes_the_pose_back_into_transform(files, tmp_path):
     assert fitted.transform.scale == pytest.approx((1.0, 1.0, 1.0))
 
 
+@pytest.mark.slow
+def test_report_images_of_linear_data_are_visible_and_the_fit_is_unchanged(files, tmp_path):
+    # A dark linear 16-bit target (10 % of the 8-bit one): by default its report images get
+    # exposure auto and gamma 2.2; forced to (1, 1) they are dark. Residuals, values and
+    # losses are the same either way.
+    rgb = dr.load_image(files / "target.png")[..., :3] * 0.1
+    dr.save_image(tmp_path / "dark.png", np.round(rgb * 65535).astype(np.uint16))
+    runs = {}
+    for name, flags in (("auto", []), ("plain", ["--display-exposure", "1",
+                                                 "--display-gamma", "1"])):
+        out = tmp_path / name
+        code = cli.main(["fit", str(files / "initial.toml"), "--target",
+                         str(tmp_path / "dark.png"), "--free", "material", "--steps", "8",
+                         "-o", str(out), *flags])
+        assert code in (0, 3)
+        runs[name] = (json.loads((out / "result.json").read_text()),
+                      dr.load_image(out / "comparison.png"),
+                      dr.load_image(out / "fitted_view0.png"))
+    (auto, auto_png, auto_view), (plain, plain_png, plain_view) = runs["auto"], runs["plain"]
+    assert auto["display"]["gamma"] == 2.2 and plain["display"]["gamma"] == 1.0
+    assert auto["display"]["exposure"] == pytest.approx(1 / np.percentile(rgb, 99), rel=0.02)
+    assert plain["display"] == {**plain["display"], "exposure": 1.0, "exposure_rule": "given"}
+    for key in ("parameters", "final_loss", "initial_loss", "loss_history", "iterations"):
+        assert auto[key] == plain[key], key
+    np.testing.assert_array_equal(auto_view, plain_view)  # renders are not display-mapped
+    target_panel = lambda img, top: img[top:top + 128, :128].mean()  # noqa: E731
+    assert target_panel(auto_png, 28) > 5 * target_panel(plain_png, 16)
+
+
 def test_size_mismatch_is_a_usage_error(files, tmp_path, capsys):
     small = tmp_path / "small.png"
     dr.save_image(small, np.zeros((SIZE - 4, SIZE, 3)))
@@ -92,12 +148,63 @@ def test_size_mismatch_is_a_usage_error(files, tmp_path, capsys):
     (["--free", "materal"], "did you mean 'material'"),
     (["--free", "light[5].position"], "light"),
     (["--free", "material", "--steps", "0"], "--steps"),
+    (["--free", "material", "--rtol", "0"], "argument --rtol: must be a finite number > 0"),
+    (["--free", "material", "--atol", "-1e-8"], "argument --atol"),
+    (["--free", "material", "--atol", "nan"], "argument --atol"),
+    (["--free", "material", "--min-improvement", "1.5"], "argument --min-improvement: must "
+                                                          "be a finite number > 0 and < 1"),
+    (["--free", "material", "--min-improvement", "x"], "argument --min-improvement"),
+    (["--free", "material", "--display-exposure", "0"], "argument --display-exposure"),
+    (["--free", "material", "--display-exposure", "bright"], "argument --display-exposure"),
+    (["--free", "material", "--display-gamma", "-2.2"], "argument --display-gamma"),
+    (["--free", "material", "--silhouette-weight", "-1"], "argument --silhouette-weight: "
+                                                           "must be a finite number >= 0"),
 ])
 def test_bad_arguments_are_usage_errors(files, tmp_path, capsys, args, message):
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      *args, "-o", str(tmp_path / "o")])
     assert code == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_free_coefficient_at_zero_is_a_usage_error(files, tmp_path, capsys):
+    sf.dump_scene_file(_scene(ks=0.0), tmp_path / "lambertian.toml")
+    code = cli.main(["fit", str(tmp_path / "lambertian.toml"), "--target",
+                     str(files / "target.png"), "--free", "material", "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert err.startswith("diffrast: error: material.ks: initial value 0 is on the bound 0")
+    assert "keep it fixed" in err
+
+
+def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, monkeypatch):
+    import fitting as ft
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_fit(scene, targets, free, solver, **kw):
+        seen.update(kw, rtol=solver.rtol, atol=solver.atol,
+                    silhouette_weight=float(kw["loss"].silhouette_weight))
+        raise Stop("stop here")
+
+    monkeypatch.setattr(ft, "fit", fake_fit)
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+                     "--free", "material", "--rtol", "1e-3", "--atol", "2e-5",
+                     "--min-improvement", "0.01", "--patience", "4",
+                     "--silhouette-weight", "0", "-o", str(tmp_path / "o")])
+    assert code == 1 and "stop here" in capsys.readouterr().err
+    assert (seen["rtol"], seen["atol"]) == (1e-3, 2e-5)
+    assert (seen["min_improvement"], seen["patience"]) == (0.01, 4)
+    assert seen["silhouette_weight"] == 0.0
+    seen.clear()
+    cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+              "--free", "material", "-o", str(tmp_path / "o")])
+    capsys.readouterr()
+    assert (seen["rtol"], seen["atol"], seen["min_improvement"]) == (1e-6, 1e-8, 1e-5)
+    assert seen["silhouette_weight"] == pytest.approx(0.1)
 
 
 def test_missing_target_and_camera_files(files, tmp_path, capsys):
@@ -113,6 +220,8 @@ def test_missing_target_and_camera_files(files, tmp_path, capsys):
 @pytest.mark.slow
 def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, tmp_path):
     # As a user would: `diffrast fit` in a subprocess, SIGINT once a few steps are done.
+    # (Tolerances of 1e-30: adam converges in ~1800 steps, which a warm compilation cache
+    # can reach within the 15 s below.)
     import os
     import signal
     import subprocess
@@ -124,7 +233,8 @@ def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, 
     proc = subprocess.Popen(
         [sys.executable, "-m", "fitting.app", "fit", str(files / "initial.toml"), "--target",
          str(files / "target.png"), "--free", "material", "--steps", "100000000", "-o", str(out),
-         "--solver", "adam", "--patience", "100000000"],
+         "--solver", "adam", "--patience", "100000000", "--rtol", "1e-30",
+         "--atol", "1e-30"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         # The announcement comes right before the fit; then it compiles and steps. Either

@@ -7,29 +7,62 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
-[--starts K] [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L]
-[--robust l2|huber|cauchy] -o OUTDIR`
+[--starts K] [--patience N] [--min-improvement F] [--rtol R] [--atol A]
+[--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L] [--robust l2|huber|cauchy]
+[--silhouette-weight W] [--display-exposure E|auto] [--display-gamma G] -o OUTDIR`
 
 The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG, RGB or RGBA
-(alpha = mask, which adds silhouette residuals); with `--camera`, the k-th file's `[camera]`
-table is the k-th target's camera (default: the scene's camera for all; only the scene's
-camera can be free). `--free` names (see `fitting.app.free`) become `fitting.Free`
-selections once; the fit is `fitting.fit`. `--mode auto` fits in soft mode when the pose or
-the camera is free (silhouettes need it), in the scene's own mode otherwise. `--starts K`
-runs K starts (the initial guess and K−1 random perturbations from `--seed`) together
-(`jax.lax.map`) and keeps the best. Outputs: see `fitting.app.outputs`. Return codes: 0 a
-converged fit, 3 a fit that did not converge, 130 interrupted, 1 an output could not be
-written, 2 a usage error (invalid scene or camera file, unreadable target, a target whose size
-differs from its camera, an unknown free parameter).
+(alpha = mask, which adds silhouette residuals of weight `--silhouette-weight`); with
+`--camera`, the k-th file's `[camera]` table is the k-th target's camera (default: the
+scene's camera for all; only the scene's camera can be free). `--free` names (see
+`fitting.app.free`) become `fitting.Free` selections once; the fit is `fitting.fit`. `--mode
+auto` fits in soft mode when the pose or the camera is free (silhouettes need it), in the
+scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
+perturbations from `--seed`) together (`jax.lax.map`) and keeps the best.
+
+Stopping: at most `--steps`; the solver's Cauchy test with `--rtol`/`--atol` (`converged`);
+`--patience` steps without a relative improvement of `--min-improvement` (`plateau`).
+Report images: `--display-exposure`/`--display-gamma` map `comparison.png` and
+`progress.gif` only (default 1/1 for 8-bit targets, `auto`/2.2 when a target is 16-bit,
+usually linear data; see `fitting.app.outputs`). Warnings (`diffrast: warning: …` on
+stderr, and `warnings` in `result.json`): parameters the targets do not determine
+separately, residuals far from independent noise (standard errors likely too small, by the
+factor given), start values moved off 0/1 (`fitting.uncertainty`, `fitting.FitWarning`).
+
+Defaults that fight a Lambertian set-up (`DEFAULTS_NOTE`, also in `diffrast fit --help`):
+the scene file's defaults are a Phong scene, so a matte object under one light needs
+
+* no ambient light: the default `[[light]]` list has an ambient light (0.2; 0.25 in the
+  built-in scene) and `ka = 0.1`, which add `ka·I_a·C` everywhere; give your own `[[light]]`
+  list or `ka = 0`;
+* `ks = 0`: the default `ks = 0.4`, `shininess = 32` add highlights a matte photo does not
+  have. A freed coefficient cannot start at exactly 0 (an error says so): keep `ks` fixed
+  at 0 and free `material.kd` (and colours, lights) by name instead of the `material` group,
+  which frees `ka`, `kd`, `ks` and `shininess`;
+* one scale: without specular and ambient terms, `kd`, the material colour and a light's
+  intensity (or colour) only enter as a product, so free one of them (the fit warns
+  otherwise, `fitting.IdentifiabilityWarning`);
+* `--silhouette-weight 0` when an RGBA target's alpha is only a region of interest: by
+  default (0.1) the alpha also adds silhouette residuals `alpha − mask`;
+* a point light at (2, 2, 2) (built-in scene: (3, 4, 3)) with no attenuation; use a
+  `directional` light for distant illumination.
+
+Outputs: see `fitting.app.outputs`. Return codes: 0 a converged fit, 3 a fit that did not
+converge, 130 interrupted, 1 an output could not be written, 2 a usage error (invalid scene
+or camera file, unreadable target, a target whose size differs from its camera, an unknown
+free parameter, a free coefficient on a bound of its range).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import math
 import sys
 import time
 import tomllib
+import warnings
 from pathlib import Path
 from collections.abc import Sequence
 
@@ -65,7 +98,16 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solver", choices=ft.SOLVERS, default="lm", help="default: lm")
     p.add_argument("--steps", type=int_at_least(1), default=50, metavar="N", help="max steps (50)")
     p.add_argument("--patience", type=int_at_least(1), default=10, metavar="N",
-                   help="stop after N steps without a relative improvement of 1e-5 (10)")
+                   help="stop (\"plateau\") after N steps without a relative loss "
+                        "improvement of --min-improvement (10)")
+    p.add_argument("--min-improvement", type=_fraction, default=1e-5, metavar="F",
+                   help="relative loss decrease that counts as progress for --patience, "
+                        "in (0, 1) (1e-5)")
+    p.add_argument("--rtol", type=positive_float, default=1e-6, metavar="R",
+                   help="the solver's relative Cauchy tolerance on the step and the change "
+                        "of the loss (1e-6); larger stops sooner (\"converged\")")
+    p.add_argument("--atol", type=positive_float, default=1e-8, metavar="A",
+                   help="the solver's absolute Cauchy tolerance (1e-8)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
                    help="multi-start: K initial guesses, run together (1)")
@@ -79,9 +121,54 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
                    help="Gaussian pyramid levels of the colour residuals (1)")
     p.add_argument("--robust", choices=("l2", "huber", "cauchy"), default="l2",
                    help="residual loss (l2)")
+    p.add_argument("--silhouette-weight", type=_non_negative, default=0.1, metavar="W",
+                   help="weight of the silhouette residuals (alpha - mask) of RGBA targets, "
+                        ">= 0; 0 uses the alpha channel as a mask only (0.1)")
     p.add_argument("--learning-rate", type=positive_float, default=0.02, metavar="LR",
                    help="adam's learning rate (0.02)")
+    p.add_argument("--display-exposure", type=_exposure, default=None, metavar="E|auto",
+                   help="scale of the report images comparison.png and progress.gif (a "
+                        "number > 0, or auto: the 99th percentile of the targets maps to 1); "
+                        "display only, the fit never changes (default: 1 for 8-bit targets, "
+                        "auto when a target is 16-bit, i.e. usually linear)")
+    p.add_argument("--display-gamma", type=positive_float, default=None, metavar="G",
+                   help="display gamma of the report images, x**(1/G) after the exposure "
+                        "(default: 1 for 8-bit targets, 2.2 when a target is 16-bit)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+
+
+def _exposure(text: str) -> float | str:
+    """argparse `type=`: `auto` or a finite number > 0."""
+    return "auto" if text.strip().lower() == "auto" else positive_float(text)
+
+
+def _display_settings(args, targets) -> tuple[float | str, float]:
+    """`(exposure, gamma)` of the report images: the flags, else by bit depth (module
+    docstring)."""
+    linear = any(t.dtype == np.uint16 for t in targets)
+    exposure = args.display_exposure if args.display_exposure is not None else (
+        "auto" if linear else 1.0)
+    gamma = args.display_gamma if args.display_gamma is not None else (2.2 if linear else 1.0)
+    return exposure, gamma
+
+
+def _non_negative(text: str) -> float:
+    """argparse `type=`: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    """argparse `type=`: a finite number in (0, 1)."""
+    value = positive_float(text)
+    if not value < 1:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 and < 1, got {text}")
+    return value
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
@@ -164,7 +251,8 @@ def run_fit(args: argparse.Namespace) -> int:
         scene, settings = scene_from_spec(spec)
         scene, free = parse_free(args.free, scene)
         views = [camera_from_spec(c) for c in cameras] if args.camera else [None] * len(targets)
-        params = ft.Params.create(scene, free, cameras=views)
+        with _recording() as noted:
+            params = ft.Params.create(scene, free, cameras=views)
     except sf.SceneFileError as e:
         _error(f"{args.scene}: {e}")
         return 2
@@ -182,22 +270,34 @@ def run_fit(args: argparse.Namespace) -> int:
         gamma=np.asarray(args.gamma or spec.render.gamma, settings.gamma.dtype))
     print(f"fitting {params.size} parameters ({', '.join(params.names)}) to "
           f"{len(targets)} target(s) with {args.solver}, {mode} mode")
-    solver = ft.make_solver(args.solver, learning_rate=args.learning_rate)
-    result = ft.fit(scene, [ft.Target(t, camera=v) for t, v in zip(targets, views)], free,
-                    solver, settings=settings,
-                    loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust),
-                    steps=args.steps, seed=args.seed, patience=args.patience,
-                    starts=args.starts if args.starts > 1 else None)
+    solver = ft.make_solver(args.solver, rtol=args.rtol, atol=args.atol,
+                            learning_rate=args.learning_rate)
+    for w in noted:  # start values moved (texels at 0 or 1): before the fit, once
+        print(f"{PROG}: warning: {w}", file=sys.stderr)
+    with _recording() as during:  # the same again from fit's own Params, and the checks
+        result = ft.fit(scene, [ft.Target(t, camera=v) for t, v in zip(targets, views)],
+                        free, solver, settings=settings,
+                        loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust,
+                                           silhouette_weight=args.silhouette_weight),
+                        steps=args.steps, seed=args.seed, patience=args.patience,
+                        min_improvement=args.min_improvement,
+                        starts=args.starts if args.starts > 1 else None)
+    found = _unique(noted + during + list(result.warnings))
     out = Path(args.output)
     try:
         floats = [t.astype(np.float32) / np.iinfo(t.dtype).max for t in targets]
         from .outputs import write_outputs
 
+        exposure, display_gamma = _display_settings(args, targets)
         with dr.interrupt.shielded():  # a Ctrl-C now must not lose the fitted values
-            write_outputs(out, result, floats, spec=spec,
+            write_outputs(out, result, floats, spec=spec, exposure=exposure,
+                          gamma=display_gamma, warnings=found,
                           cameras=cameras if args.camera else None,
                           target_files=args.target,
                           extra={"solver": args.solver, "seed": args.seed, "mode": mode,
+                                 "stopping": {"steps": args.steps, "patience": args.patience,
+                                              "min_improvement": args.min_improvement,
+                                              "rtol": args.rtol, "atol": args.atol},
                                  "converged": result.converged,
                                  "command_line": [PROG, *getattr(args, "argv", sys.argv[1:])],
                                  "versions": _versions(),
@@ -209,7 +309,36 @@ def run_fit(args: argparse.Namespace) -> int:
     print(f"{result.steps} steps ({result.stopped}), loss {result.initial_loss:.4g} -> "
           f"{result.loss:.4g}, {result.seconds:.1f} s")
     print(f"wrote {out}/ (result.json, fitted.toml, comparison.png, loss.png, progress.gif)")
+    if result.stopped != "interrupted":  # after Ctrl-C: the one line of _fit_exit_code only
+        for w in found[len(_unique(noted)):]:
+            print(f"{PROG}: warning: {w}", file=sys.stderr)
     return _fit_exit_code(result)
+
+
+@contextlib.contextmanager
+def _recording():
+    """Collect the `fitting.FitWarning`s issued in the block (a list, filled on exit; other
+    warnings pass through to Python's usual handling)."""
+    found: list = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ft.FitWarning)
+        yield found
+    for item in caught:
+        if issubclass(item.category, ft.FitWarning):
+            found.append(item.message)
+        else:
+            warnings.showwarning(item.message, item.category, item.filename, item.lineno)
+
+
+def _unique(items) -> list:
+    """`FitWarning`s without repeats (same category and message), in order."""
+    seen, out = set(), []
+    for w in items:
+        key = (type(w), str(w))
+        if key not in seen:
+            seen.add(key)
+            out.append(w)
+    return out
 
 
 EXIT_NOT_CONVERGED = 3
@@ -272,9 +401,23 @@ def run_demo(args: argparse.Namespace) -> int:
     return _fit_exit_code(result)
 
 
+DEFAULTS_NOTE = """\
+defaults vs a Lambertian set-up: the scene file's defaults are a Phong scene. For a matte
+object under one light: remove the ambient light (default [[light]] list: ambient 0.2 with
+ka = 0.1) or set ka = 0; set ks = 0 (default 0.4, shininess 32) and free material.kd by
+name (the 'material' group also frees ka, ks, shininess, and a freed coefficient cannot
+start at exactly 0); free only one of kd, the material colour and a light's intensity or
+colour (without specular and ambient they enter as one product; the fit warns); give
+--silhouette-weight 0 when an RGBA target's alpha only marks the region to compare
+(default 0.1 adds silhouette residuals). Report images of 16-bit (linear) targets are
+shown with --display-exposure auto --display-gamma 2.2 by default."""
+
+
 def add_fit_command(sub) -> None:
     """Add `fit` to a `diffrast.cli` subparsers object."""
-    p = sub.add_parser("fit", help="fit free scene values to target images")
+    p = sub.add_parser("fit", help="fit free scene values to target images",
+                       epilog=DEFAULTS_NOTE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     dcli.add_common_flags(p)
     add_fit_arguments(p)
     p.set_defaults(func=run_fit)

@@ -3,7 +3,10 @@
 `write_outputs(folder, result, targets, spec=..., ...)` writes
 
 * `result.json` — solver, iterations, why it stopped, final and initial loss, loss history,
-  wall time, every free value (initial, fitted, standard error; `null` when unidentifiable)
+  wall time, `warnings` (identifiability, noise model, start values: `kind` and `message`,
+  see `fitting.uncertainty`), the checks behind them under `standard_errors` (`condition`,
+  `unidentified`, `stderr_factor`, residual and rounding RMS), every free value (initial,
+  fitted, standard error, spatially correlated standard error; `null` when unidentifiable)
   under its path label (`model.translation`, `lights[1].position`, `camera.fov_y`), the
   fitted scene (`fitted`, the scene-file dict), the cameras of every view, and the names of
   the files below;
@@ -15,6 +18,13 @@
 * `comparison.png` (target | initial | fitted | |difference|, one row per view),
   `loss.png` (loss curve), `progress.gif` (renders of view 0 during the fit),
   `fitted_view{k}.png` and `initial_view{k}.png`.
+
+`comparison.png` and `progress.gif` are for the eye: they go through the display mapping
+`clip(exposure · x, 0, 1) ** (1/gamma)` (`report.display`; `exposure="auto"` maps the 99th
+percentile of the targets to 1), recorded under `display` in `result.json`. The default
+(1, 1) shows values as they are, right for 8-bit display-referred targets; linear data
+(16-bit photos) wants `"auto"` and 2.2. The renders `*_view{k}.png` are written as
+`diffrast render` writes them (unmapped), and nothing of the fit depends on the mapping.
 
 All writers are atomic (`diffrast.save_image`, `save_gif`, `dump_scene_file`), and the set
 is too: it is staged in a hidden folder and moved into place with `result.json` last (see
@@ -59,20 +69,30 @@ def _finite(x: float):
 
 
 def parameter_table(result: FitResult) -> "OrderedDict[str, dict]":
-    """`{name: {"initial", "value", "stderr", "unit"}}` per user-facing value of the fit
-    (`model.translation`, `lights[1].position`, `material.ks`, …; vectors as lists)."""
+    """`{name: {"initial", "value", "stderr", "unit"[, "stderr_spatial"]}}` per user-facing
+    value of the fit (`model.translation`, `lights[1].position`, `material.ks`, …; vectors
+    as lists; `stderr_spatial`: see `fitting.uncertainty`, when computed)."""
     params = result.params
     value = np.asarray(params.user_vector(jnp.asarray(result.y, params.dtype)), np.float64)
     initial = np.asarray(params.user_vector(jnp.asarray(result.y0, params.dtype)), np.float64)
-    stderr = (np.full(value.shape, np.nan) if result.uncertainty is None
-              else np.asarray(result.uncertainty.stderr, np.float64))
+    unc = result.uncertainty
+    stderr = (np.full(value.shape, np.nan) if unc is None
+              else np.asarray(unc.stderr, np.float64))
+    spatial = (None if unc is None or unc.stderr_spatial is None
+               else np.asarray(unc.stderr_spatial, np.float64))
     table: OrderedDict[str, dict] = OrderedDict()
     for name, shape, sl in params.parts():
         se = [None if result.uncertainty is None else _finite(v) for v in stderr[sl]]
+        unit = _UNITS.get(name.rsplit(".", 1)[-1], "")
+        if name.startswith("lights[") and name.endswith(".color"):
+            unit = "RGB factor >= 0 (the light's RGB intensity is color * intensity)"
         entry = {"initial": initial[sl].tolist(), "value": value[sl].tolist(), "stderr": se,
-                 "unit": _UNITS.get(name.rsplit(".", 1)[-1], "")}
+                 "unit": unit}
+        if spatial is not None:
+            entry["stderr_spatial"] = [_finite(v) for v in spatial[sl]]
         if shape == ():
-            entry.update({k: entry[k][0] for k in ("initial", "value", "stderr")})
+            entry.update({k: entry[k][0] for k in ("initial", "value", "stderr",
+                                                   "stderr_spatial") if k in entry})
         table[name] = entry
     return table
 
@@ -88,8 +108,16 @@ _STAGING = ".partial-"
 
 
 def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | None = None,
-                  cameras=None, target_files=None, extra: dict | None = None) -> dict:
+                  cameras=None, target_files=None, extra: dict | None = None,
+                  exposure: float | str = 1.0, gamma: float = 1.0,
+                  warnings=None) -> dict:
     """Write the output folder (see the module docstring); returns `{what: path}`.
+
+    `warnings`: the `fitting.FitWarning`s to record under `warnings` in `result.json`
+    (None: the fit's own, `result.warnings`).
+
+    `exposure` (> 0, or `"auto"`) and `gamma` (> 0) are the display mapping of
+    `comparison.png` and `progress.gif` (see the module docstring).
 
     `targets` are the target images (`[H W 3|4]` arrays or `fitting.Target`s, one per view);
     `spec` the initial scene file (its non-free values are kept in `fitted.toml`; None: no
@@ -109,8 +137,11 @@ def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | No
         shutil.rmtree(stale, ignore_errors=True)
     staging = Path(tempfile.mkdtemp(dir=folder, prefix=_STAGING))
     try:
-        staged = _write_all(staging, folder, result, spec, _images(targets), cameras=cameras,
-                            target_files=target_files, extra=extra)
+        images = _images(targets)
+        shown = _display(images, exposure, gamma)
+        staged = _write_all(staging, folder, result, spec, images, cameras=cameras,
+                            target_files=target_files, extra=extra, shown=shown,
+                            warnings=warnings)
         paths = {}
         named = set(staged.values())
         for p in sorted(staging.iterdir()):  # files beside a mesh (an OBJ's .mtl and texture)
@@ -124,13 +155,28 @@ def write_outputs(folder, result: FitResult, targets, *, spec: sf.SceneSpec | No
         shutil.rmtree(staging, ignore_errors=True)
 
 
+def _display(targets, exposure, gamma) -> dict:
+    """The `display` record: `exposure` (resolved), `gamma`, how `exposure` was chosen."""
+    if isinstance(exposure, str):
+        if exposure != "auto":
+            raise ValueError(f"write_outputs(exposure=...) must be a number > 0 or 'auto'; "
+                             f"got {exposure!r}")
+        value, rule = report.auto_exposure(targets), (
+            f"auto: the {report.AUTO_PERCENTILE:g}th percentile of the targets maps to 1")
+    else:
+        value, rule = float(exposure), "given"
+    report.display(np.zeros((1, 1, 3)), value, gamma)  # validates both
+    return OrderedDict(exposure=value, gamma=float(gamma), exposure_rule=rule,
+                       applies_to=["comparison.png", "progress.gif"])
+
+
 def _images(targets) -> list[np.ndarray]:
     return [np.asarray(t.rgb) if isinstance(t, ft.Target) else np.asarray(t)[..., :3]
             for t in targets]
 
 
 def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec | None, targets, *,
-               cameras, target_files, extra) -> dict:
+               cameras, target_files, extra, shown, warnings) -> dict:
     """`write_outputs`' files, written into `folder`; references point into `final`."""
     params = result.params
     cameras = list(cameras) if cameras is not None else [None] * len(result.renders)
@@ -156,13 +202,16 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec 
             dr.save_image(p, np.clip(img, 0, 1))
             paths[f"{tag}_view{k}"] = p
     paths["comparison"] = folder / "comparison.png"
+    exposure, gamma = shown["exposure"], shown["gamma"]
     dr.save_image(paths["comparison"], report.comparison(
-        targets, result.initial_renders, result.renders))
+        targets, result.initial_renders, result.renders, exposure=exposure, gamma=gamma))
     paths["loss"] = folder / "loss.png"
     dr.save_image(paths["loss"], report.loss_plot(result.losses, result.stage_ends))
     paths["progress"] = folder / "progress.gif"
     frames = result.frames or [report.to_uint8(result.initial_renders[0]),
                                report.to_uint8(result.renders[0])]
+    if (exposure, gamma) != (1.0, 1.0):  # the frames are 8-bit already: mapped from those
+        frames = [report.to_uint8(report.display(f, exposure, gamma)) for f in frames]
     frames = frames + [frames[-1]] * 5  # hold the last frame
     dr.save_gif(paths["progress"], np.stack(frames), fps=8)
     unc = result.uncertainty
@@ -178,7 +227,18 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec 
         parameters=parameter_table(result),
         standard_errors=None if unc is None else OrderedDict(
             method="cov = s2 (J^T J)^-1 at the optimum, delta method to user units",
-            s2=_finite(unc.s2), residuals=unc.m, parameters=unc.n, rank=unc.rank),
+            s2=_finite(unc.s2), residuals=unc.m, parameters=unc.n, rank=unc.rank,
+            condition=_finite(unc.condition),
+            unidentified=[list(g) for g in unc.unidentified],
+            stderr_factor=_finite(unc.stderr_factor),
+            spatial_method=None if unc.stderr_spatial is None else (
+                f"sandwich A S A^T, 2-D Bartlett kernel over neighbouring pixels (bandwidth "
+                f"up to {unc.bandwidth} px): stderr_spatial per parameter"),
+            residual_rms=_finite(unc.residual_rms),
+            rounding_rms=_finite(unc.quantization_rms)),
+        warnings=[OrderedDict(kind=type(w).__name__, message=str(w))
+                  for w in (result.warnings if warnings is None else warnings)],
+        display=shown,
         loss_history=result.losses,
         stage_ends=result.stage_ends,
         fitted=fitted.to_dict() if spec is not None else None,
