@@ -1,0 +1,270 @@
+"""Pose-estimation success rates: how often a 6-DoF pose fit recovers the pose, against the
+size of the initial rotation error, for several fitting methods.
+
+    python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
+        [--methods lm-soft,lm-anneal,lm-hard,adam,multistart] [--meshes builtin,lmo1,lmo6]
+        [--size 64] [--seed 0] [-o benchmarks/pose_success]
+
+Each trial (fixed seeds) draws a target pose (a uniformly random rotation, a translation of
+up to 5 % of the object's diameter) of one mesh, renders the target with diffrast (soft,
+σ = 1e-4), and starts the fit from the target pose rotated by the level's angle about a
+random axis (or a uniformly random rotation for `uniform`) and moved by 5 % of the diameter
+in a random direction. Success: rotation error < 1° and translation error < 1 % of the
+diameter. Meshes: `builtin` (diffrast's asymmetric default object), `lmoN` (the scanned
+vertex-coloured LM-O mesh N from `../shared/datasets/lmo_scene2_subset`, scaled to the
+built-in object's size; skipped when absent). Methods:
+
+* `lm-soft`: Levenberg–Marquardt, soft renderer at σ = 1e-4, γ = 1e-3, 40 steps;
+* `lm-anneal`: the same with σ annealed 3e-3 → 3e-4 → 1e-4 and a 3-level pyramid;
+* `lm-hard`: Levenberg–Marquardt on the hard renderer (shading gradients only);
+* `adam`: Adam (optax, learning rate 0.02), soft as `lm-anneal`, 300 steps;
+* `multistart`: `lm-anneal` from 8 starts (the initial rotation composed with the identity
+  and 7 rotations by 90°/180° about the axes), 6 steps each, the best continued.
+
+Renders per fit: `lm-*` and `multistart` count one render per residual evaluation and one per
+Jacobian column (6) per step; Adam one render and one backward pass (about 3 renders) per
+step. Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png` (success
+rate against the perturbation), each atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+LEVELS = ("15", "30", "60", "90", "uniform")
+METHODS = ("lm-soft", "lm-anneal", "lm-hard", "adam", "multistart")
+DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
+DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
+    / "lmo_scene2_subset"
+
+
+def _random_rotation(rng) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(random_state=rng).as_matrix()
+
+
+def _axis_rotation(rng, degrees: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    axis = rng.normal(size=3)
+    return Rotation.from_rotvec(math.radians(degrees) * axis / np.linalg.norm(axis)).as_matrix()
+
+
+def _unit(rng) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def mesh(name: str):
+    """A mesh of diameter `DIAMETER` centred at the origin (None when its data is absent)."""
+    import jax.numpy as jnp
+
+    import diffrast as dr
+
+    if name == "builtin":
+        return dr.default_object()
+    if not name.startswith("lmo"):
+        raise ValueError(f"--meshes: unknown mesh {name!r} (builtin or lmoN)")
+    path = DATA / "models" / f"obj_{int(name[3:]):06d}.ply"
+    if not path.is_file():
+        return None
+    m = dr.load_mesh(path)
+    v = np.asarray(m.vertices, np.float64)
+    v = v - (v.max(0) + v.min(0)) / 2
+    v = v * (DIAMETER / 2 / np.linalg.norm(v, axis=1).max())
+    return dr.Mesh(jnp.asarray(v, jnp.float32), m.faces, normals=m.normals, colors=m.colors)
+
+
+def scene_for(m, size: int):
+    import diffrast as dr
+
+    camera = dr.PerspectiveCamera((0.0, 0.0, 4.5), (0.0, 0.0, 0.0), fov_y=35.0, width=size,
+                                  height=size)
+    lights = (dr.AmbientLight(intensity=0.3), dr.PointLight((3.0, 4.0, 5.0)))
+    material = dr.Material(color=(0.7, 0.5, 0.3), ka=1.0, kd=0.8, ks=0.2, shininess=20.0)
+    return dr.Scene(m, camera, lights, material)
+
+
+def trial_poses(level: str, seed: int):
+    """`(target 4x4, initial 4x4)` of one trial."""
+    rng = np.random.default_rng(seed)
+    target = np.eye(4)
+    target[:3, :3] = _random_rotation(rng)
+    target[:3, 3] = 0.05 * DIAMETER * rng.uniform() * _unit(rng)
+    initial = target.copy()
+    R = _random_rotation(rng) if level == "uniform" else _axis_rotation(rng, float(level))
+    initial[:3, :3] = target[:3, :3] @ R
+    initial[:3, 3] = target[:3, 3] + 0.05 * DIAMETER * _unit(rng)
+    return target.astype(np.float32), initial.astype(np.float32)
+
+
+def _cube_starts() -> np.ndarray:
+    """Rotation vectors of the identity and 7 rotations by 90°/180° about the axes."""
+    h, f = math.pi / 2, math.pi
+    return np.array([[0, 0, 0], [h, 0, 0], [-h, 0, 0], [0, h, 0], [0, -h, 0], [0, 0, h],
+                     [0, 0, -h], [f, 0, 0]], np.float64)
+
+
+def run_trial(scene, target_pose, initial_pose, method: str, size: int):
+    """One fit; returns `(success, rotation error °, translation error, renders, seconds)`."""
+    import dataclasses
+
+    import optax
+
+    import diffrast as dr
+    import fitting as ft
+
+    soft = dr.RenderSettings(mode="soft", sigma=1e-4, gamma=1e-3)
+    true = dataclasses.replace(scene, model=target_pose)
+    out = dr.render(true, soft)
+    target = ft.Target(out.rgb, mask=out.alpha)
+    initial = dataclasses.replace(scene, model=initial_pose)
+    free = ft.Free(lambda s: s.model, ft.Rigid)
+    anneal = [(3e-3, 3e-2, 12), (3e-4, 3e-3, 12), (1e-4, 1e-3, 16)]
+    lm = ft.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8)
+    options = dict(patience=4, uncertainty=False)
+    start = time.perf_counter()
+    if method == "lm-soft":
+        r = ft.fit(initial, [target], free, lm, settings=soft, steps=40, **options)
+    elif method == "lm-anneal":
+        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal,
+                   loss=ft.LossConfig(pyramid_levels=3), **options)
+    elif method == "lm-hard":
+        r = ft.fit(initial, [target], free, lm, settings=dr.RenderSettings(mode="hard"),
+                   steps=40, **options)
+    elif method == "adam":
+        r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
+                   schedule=[(s, g, 100) for s, g, _ in anneal],
+                   loss=ft.LossConfig(pyramid_levels=3), patience=30, uncertainty=False)
+    elif method == "multistart":
+        starts = np.zeros((8, 6))
+        starts[:, :3] = _cube_starts()
+        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal,
+                   loss=ft.LossConfig(pyramid_levels=3), starts=starts, start_steps=6,
+                   **options)
+    else:
+        raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
+    seconds = time.perf_counter() - start
+    deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)
+    per_step = 3 if method == "adam" else 7
+    renders = per_step * r.steps + (8 * 6 * 7 if method == "multistart" else 0)
+    return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds
+
+
+def _write(path: pathlib.Path, text: str) -> None:
+    import diffrast as dr
+
+    with dr.atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def _plot(rows, levels, methods, meshes, path: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import diffrast as dr
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    x = np.arange(len(levels))
+    for mesh_name in meshes:
+        for method in methods:
+            rates = [100 * np.mean([r["success"] for r in rows if r["mesh"] == mesh_name
+                                    and r["method"] == method and r["level"] == lv] or [np.nan])
+                     for lv in levels]
+            ax.plot(x, rates, marker="o", label=f"{mesh_name} {method}")
+    ax.set_xticks(x, [f"{lv}°" if lv != "uniform" else "uniform" for lv in levels])
+    ax.set_xlabel("initial rotation error")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    with dr.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--trials", type=int, default=50, help="trials per level (50)")
+    p.add_argument("--levels", default=",".join(LEVELS), help="rotation levels (degrees, uniform)")
+    p.add_argument("--methods", default=",".join(METHODS), help=f"methods ({', '.join(METHODS)})")
+    p.add_argument("--meshes", default="builtin,lmo1,lmo6", help="meshes (builtin, lmoN)")
+    p.add_argument("--size", type=int, default=64, help="image size in pixels (64)")
+    p.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
+    p.add_argument("-o", "--output", default="benchmarks/pose_success", help="output folder")
+    args = p.parse_args(argv)
+    levels = args.levels.split(",")
+    methods = args.methods.split(",")
+    for lv in levels:
+        if lv != "uniform" and not lv.replace(".", "", 1).isdigit():
+            p.error(f"--levels: {lv!r} is not a number of degrees or 'uniform'")
+    for m in methods:
+        if m not in METHODS:
+            p.error(f"--methods: unknown method {m!r}; choose from {', '.join(METHODS)}")
+    import diffrast as dr
+
+    dr.enable_compile_cache()
+    meshes = {}
+    for name in args.meshes.split(","):
+        m = mesh(name)
+        if m is None:
+            print(f"pose_success: {name} skipped (no data in {DATA})", file=sys.stderr)
+        else:
+            meshes[name] = scene_for(m, args.size)
+    rows, start = [], time.perf_counter()
+    for mesh_name, scene in meshes.items():
+        for lv_index, lv in enumerate(levels):
+            for method in methods:
+                for k in range(args.trials):
+                    seed = args.seed + 1000 * lv_index + k
+                    target_pose, initial_pose = trial_poses(lv, seed)
+                    ok, deg, dist, renders, seconds = run_trial(scene, target_pose,
+                                                                initial_pose, method, args.size)
+                    rows.append(dict(mesh=mesh_name, level=lv, method=method, seed=seed,
+                                     success=bool(ok), rotation_deg=deg,
+                                     translation=dist / DIAMETER, renders=renders,
+                                     seconds=seconds))
+                rate = np.mean([r["success"] for r in rows[-args.trials:]])
+                print(f"{mesh_name:8s} {lv:>7s} {method:10s} success {100 * rate:5.1f} % "
+                      f"({args.trials} trials, median {np.median([r['renders'] for r in rows[-args.trials:]]):.0f} renders, "
+                      f"{np.mean([r['seconds'] for r in rows[-args.trials:]]):.1f} s/fit)",
+                      flush=True)
+    out = pathlib.Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    table = ["| mesh | method | " + " | ".join(f"{lv}°" if lv != "uniform" else "uniform"
+                                               for lv in levels) + " | renders (median) |",
+             "|---|---|" + "---|" * len(levels) + "---|"]
+    for mesh_name in meshes:
+        for method in methods:
+            sel = [r for r in rows if r["mesh"] == mesh_name and r["method"] == method]
+            cells = [f"{100 * np.mean([r['success'] for r in sel if r['level'] == lv]):.0f} %"
+                     for lv in levels]
+            table.append(f"| {mesh_name} | {method} | " + " | ".join(cells)
+                         + f" | {np.median([r['renders'] for r in sel]):.0f} |")
+    header = (f"Pose success rates ({args.trials} trials per cell, {args.size}², seeds from "
+              f"{args.seed}; success = rotation < 1° and translation < 1 % of the diameter; "
+              f"{time.perf_counter() - start:.0f} s)\n\n")
+    _write(out / "pose_success.md", header + "\n".join(table) + "\n")
+    _write(out / "pose_success.json", json.dumps(
+        {"trials": args.trials, "size": args.size, "seed": args.seed, "levels": levels,
+         "methods": methods, "meshes": list(meshes), "rows": rows,
+         "seconds": time.perf_counter() - start}, indent=2) + "\n")
+    _plot(rows, levels, methods, list(meshes), out / "pose_success.png")
+    print("\n".join(table))
+    print(f"wrote {out}/pose_success.md, .json, .png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""`benchmarks/pose_success.py`: the trials' perturbations are what they claim, and a tiny run
+writes its table, JSON and plot (no timing asserted)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import fitting as ft
+from benchmarks import pose_success as ps
+
+
+@pytest.mark.parametrize("level", ["15", "30", "60", "90"])
+def test_trial_perturbations_have_the_level_s_angle(level):
+    for seed in range(5):
+        target, initial = ps.trial_poses(level, seed)
+        deg, dist = ft.synthetic.pose_error(initial, target)
+        np.testing.assert_allclose(deg, float(level), atol=1e-3)
+        np.testing.assert_allclose(dist, 0.05 * ps.DIAMETER, rtol=1e-5)
+        np.testing.assert_allclose(target[:3, :3] @ target[:3, :3].T, np.eye(3), atol=1e-6)
+    # Fixed seeds: the same trial twice.
+    np.testing.assert_array_equal(ps.trial_poses(level, 3)[1], ps.trial_poses(level, 3)[1])
+
+
+def test_uniform_level_spreads_over_rotations():
+    angles = [ft.synthetic.pose_error(*ps.trial_poses("uniform", s)[::-1])[0] for s in range(60)]
+    assert min(angles) < 60 and max(angles) > 120  # uniform on SO(3): median ≈ 126°
+
+
+def test_cube_starts_are_distinct_rotations():
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(ps._cube_starts()).as_matrix()
+    gaps = [np.linalg.norm(a - b) for i, a in enumerate(R) for b in R[i + 1:]]
+    assert min(gaps) > 1.0
+
+
+@pytest.mark.slow
+def test_tiny_run_writes_table_json_and_plot(tmp_path):
+    code = ps.main(["--trials", "1", "--levels", "15", "--methods", "lm-soft", "--meshes",
+                    "builtin", "--size", "24", "-o", str(tmp_path)])
+    assert code == 0
+    data = json.loads((tmp_path / "pose_success.json").read_text())
+    (row,) = data["rows"]
+    assert row["mesh"] == "builtin" and row["level"] == "15" and row["renders"] > 0
+    assert isinstance(row["success"], bool)
+    assert "| builtin | lm-soft |" in (tmp_path / "pose_success.md").read_text()
+    assert (tmp_path / "pose_success.png").stat().st_size > 1000
