@@ -294,7 +294,9 @@ def _set_lighting(prog, eye, mat, lights, two_sided):
     for kind, n in (("ambient", len(amb)), ("point", len(pp)), ("directional", len(dl))):
         if n > MAX_LIGHTS:
             raise ValueError(f"render_gl supports at most {MAX_LIGHTS} {kind} lights; got {n}")
-    _set(prog, "u_viewer", tuple(float(x) for x in eye))
+    viewer = [float(x) for x in np.asarray(eye, np.float64).reshape(-1)]
+    viewer = viewer + [1.0] if len(viewer) == 3 else viewer  # an eye point [3] or a viewer [4]
+    _set(prog, "u_viewer", tuple(viewer))
     _set(prog, "u_two_sided", int(two_sided))
     _set(prog, "u_ka", mat["ka"])
     _set(prog, "u_kd", mat["kd"])
