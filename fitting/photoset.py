@@ -162,7 +162,9 @@ class LightSetFit(eqx.Module):
     a `diffrast.Material` (`color` = the uniform albedo, `ks`, `shininess`; `ka = 0`,
     `kd = 1`); `albedo` Float[H W 3] the per-pixel albedo or None; `rms` the residual RMS over
     used pixels and channels; `photo_rms` Float[P]; `used` Float[P] used pixels per photo;
-    `steps` solver iterations (all rounds); `converged`; `gbuffer` the geometry lit.
+    `steps` solver iterations (all rounds); `converged` (the LM converged and, with a
+    per-pixel albedo, a round of the alternation no longer lowered the cost by `rtol`
+    relatively); `gbuffer` the geometry lit.
     """
 
     directions: Float[Array, "P 3"]
@@ -388,6 +390,11 @@ def fit_lights(scene: dr.Scene, photos: PhotoSet, *, light: str = "directional",
     normals_np = np.asarray(g.normal).reshape(-1, 3)[pixels]
     images = np.asarray(photos.images).reshape(len(photos.images), -1, 3)[:, pixels]
     w = weights[:, pixels]
+    counts = w.sum(1)
+    if counts.min() < 10:
+        j = int(np.argmin(counts))
+        raise ValueError(f"fit_lights: photo {j} has only {int(counts[j])} usable pixels on "
+                         f"the object (masked out or saturated); drop it or check its mask")
     d0, e0 = lambertian_lights(normals_np, images, w)
     points, normals = jnp.asarray(points_np.T, dtype), jnp.asarray(normals_np.T, dtype)
     model = _Model(light, specular)
@@ -408,8 +415,8 @@ def fit_lights(scene: dr.Scene, photos: PhotoSet, *, light: str = "directional",
                   log_ks=jnp.asarray(np.log(ks0), dtype), log_ns=jnp.asarray(np.log(ns0), dtype))
     local = dict(where=jnp.asarray(where0, dtype), log_e=jnp.asarray(np.log(e0), dtype))
     data = dict(I=jnp.asarray(images.transpose(0, 2, 1), dtype), w=jnp.asarray(w, dtype))
-    steps, converged = 0, True
-    for k in range(1 if uniform else rounds):
+    steps, converged, previous = 0, False, None
+    for _ in range(1 if uniform else rounds):
         res = block_lm(model, shared, local, data, n_shared=model.n_shared(uniform),
                        n_local=model.n_local(),
                        shared_plus=_SharedPlus(uniform and specular is not None,
@@ -421,6 +428,13 @@ def fit_lights(scene: dr.Scene, photos: PhotoSet, *, light: str = "directional",
         converged = bool(res.converged)
         if not uniform:
             shared, local = _update_albedo(model, shared, local, data)
+            # The alternation has converged when a round no longer lowers the cost.
+            cost = float(res.cost)
+            if previous is not None and abs(previous - cost) <= rtol * cost:
+                break
+            previous = cost
+    else:
+        converged = converged and uniform  # alternation: all rounds used
     values = model.shared_values(shared)
     intens = jnp.exp(local["log_e"])
     r = jax.vmap(model, in_axes=(None, 0, 0))(shared, local, data).reshape(len(images), -1)

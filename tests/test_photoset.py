@@ -82,6 +82,13 @@ def test_pixel_albedo_is_recovered_by_alternation():
     photos = ft.PhotoSet.create(images, saturation=None, dtype=jnp.float64)
     fit = ft.fit_lights(scene, photos, specular=None, albedo="pixel", rounds=60, rtol=1e-12)
     assert np.max(_angles(fit.directions, dirs)) < 5e-3  # alternation: linear convergence
+    assert not fit.converged  # 60 rounds do not reach a relative change of 1e-12
+    # With noise the cost levels off at the noise floor, and the alternation stops itself.
+    noisy = images + 1e-3 * np.random.default_rng(1).standard_normal(images.shape)
+    loose = ft.fit_lights(scene, ft.PhotoSet.create(noisy, saturation=None, dtype=jnp.float64),
+                          specular=None, albedo="pixel", rounds=60, rtol=1e-4)
+    assert loose.converged and loose.steps < fit.steps
+    assert np.max(_angles(loose.directions, dirs)) < 0.1
     cov = np.asarray(g.covered)
     ratio = np.asarray(fit.albedo)[cov] / albedo[cov]
     # Known up to one scale per channel (no highlights to tie the channels together).
@@ -132,6 +139,10 @@ def test_fit_lights_rejects_bad_arguments():
     with pytest.raises(ValueError, match="pixels"):
         ft.fit_lights(scene, ft.PhotoSet.create(np.zeros((2, SIZE, SIZE, 3)),
                                                 np.zeros((SIZE, SIZE))))
+    saturated = np.zeros((2, SIZE, SIZE, 3), np.uint16)
+    saturated[1] = 65535
+    with pytest.raises(ValueError, match="photo 1 has only 0 usable pixels"):
+        ft.fit_lights(scene, ft.PhotoSet.create(saturated))
 
 
 @pytest.mark.slow
