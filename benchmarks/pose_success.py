@@ -45,6 +45,13 @@ DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets
     / "lmo_scene2_subset"
 
 
+def _dtype():
+    """JAX's default float (float32; float64 with x64, as in the tests)."""
+    import jax.numpy as jnp
+
+    return np.dtype(jnp.zeros(()).dtype)
+
+
 def _random_rotation(rng) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
@@ -70,7 +77,7 @@ def mesh(name: str):
     import diffrast as dr
 
     if name == "builtin":
-        return dr.default_object()
+        return dr.default_object(dtype=_dtype())
     if not name.startswith("lmo"):
         raise ValueError(f"--meshes: unknown mesh {name!r} (builtin or lmoN)")
     path = DATA / "models" / f"obj_{int(name[3:]):06d}.ply"
@@ -80,16 +87,23 @@ def mesh(name: str):
     v = np.asarray(m.vertices, np.float64)
     v = v - (v.max(0) + v.min(0)) / 2
     v = v * (DIAMETER / 2 / np.linalg.norm(v, axis=1).max())
-    return dr.Mesh(jnp.asarray(v, jnp.float32), m.faces, normals=m.normals, colors=m.colors)
+    cast = lambda a: None if a is None else jnp.asarray(a, _dtype())  # noqa: E731
+    return dr.Mesh(cast(v), m.faces, normals=cast(m.normals), colors=cast(m.colors))
 
 
 def scene_for(m, size: int):
     import diffrast as dr
 
-    camera = dr.PerspectiveCamera((0.0, 0.0, 4.5), (0.0, 0.0, 0.0), fov_y=35.0, width=size,
+    dtype = _dtype()
+    f = lambda *v: np.asarray(v if len(v) > 1 else v[0], dtype)  # noqa: E731 (one float dtype)
+    camera = dr.PerspectiveCamera(f(0.0, 0.0, 4.5), f(0.0, 0.0, 0.0), up=f(0.0, 1.0, 0.0),
+                                  fov_y=f(35.0), near=f(0.1), far=f(100.0), width=size,
                                   height=size)
-    lights = (dr.AmbientLight(intensity=0.3), dr.PointLight((3.0, 4.0, 5.0)))
-    material = dr.Material(color=(0.7, 0.5, 0.3), ka=1.0, kd=0.8, ks=0.2, shininess=20.0)
+    lights = (dr.AmbientLight(color=f(1.0, 1.0, 1.0), intensity=f(0.3)),
+              dr.PointLight(f(3.0, 4.0, 5.0), color=f(1.0, 1.0, 1.0), intensity=f(1.0),
+                            attenuation=f(1.0, 0.0, 0.0)))
+    material = dr.Material(color=f(0.7, 0.5, 0.3), ka=f(1.0), kd=f(0.8), ks=f(0.2),
+                           shininess=f(20.0))
     return dr.Scene(m, camera, lights, material)
 
 
@@ -103,7 +117,7 @@ def trial_poses(level: str, seed: int):
     R = _random_rotation(rng) if level == "uniform" else _axis_rotation(rng, float(level))
     initial[:3, :3] = target[:3, :3] @ R
     initial[:3, 3] = target[:3, 3] + 0.05 * DIAMETER * _unit(rng)
-    return target.astype(np.float32), initial.astype(np.float32)
+    return target.astype(_dtype()), initial.astype(_dtype())
 
 
 def _cube_starts() -> np.ndarray:
@@ -194,6 +208,36 @@ def _plot(rows, levels, methods, meshes, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def _write_outputs(rows, args, levels, methods, meshes, seconds) -> list[str]:
+    """Write the table, JSON and plot of the rows so far; returns the table's lines."""
+    out = pathlib.Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    table = ["| mesh | method | " + " | ".join(f"{lv}°" if lv != "uniform" else "uniform"
+                                               for lv in levels) + " | renders (median) |",
+             "|---|---|" + "---|" * len(levels) + "---|"]
+    for mesh_name in meshes:
+        for method in methods:
+            sel = [r for r in rows if r["mesh"] == mesh_name and r["method"] == method]
+            if not sel:
+                continue
+            cells = []
+            for lv in levels:
+                got = [r["success"] for r in sel if r["level"] == lv]
+                cells.append(f"{100 * np.mean(got):.0f} % ({len(got)})" if got else "–")
+            table.append(f"| {mesh_name} | {method} | " + " | ".join(cells)
+                         + f" | {np.median([r['renders'] for r in sel]):.0f} |")
+    header = (f"Pose success rates (trials per cell in parentheses, {args.size}², seeds from "
+              f"{args.seed}; success = rotation < 1° and translation < 1 % of the diameter; "
+              f"{seconds:.0f} s)\n\n")
+    _write(out / "pose_success.md", header + "\n".join(table) + "\n")
+    _write(out / "pose_success.json", json.dumps(
+        {"trials": args.trials, "size": args.size, "seed": args.seed, "levels": levels,
+         "methods": methods, "meshes": meshes, "rows": rows, "seconds": seconds},
+        indent=2) + "\n")
+    _plot(rows, levels, methods, meshes, out / "pose_success.png")
+    return table
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--trials", type=int, default=50, help="trials per level (50)")
@@ -235,32 +279,16 @@ def main(argv=None) -> int:
                                      success=bool(ok), rotation_deg=deg,
                                      translation=dist / DIAMETER, renders=renders,
                                      seconds=seconds))
+                _write_outputs(rows, args, levels, methods, list(meshes),
+                               time.perf_counter() - start)  # after every cell: kill-safe
                 rate = np.mean([r["success"] for r in rows[-args.trials:]])
                 print(f"{mesh_name:8s} {lv:>7s} {method:10s} success {100 * rate:5.1f} % "
                       f"({args.trials} trials, median {np.median([r['renders'] for r in rows[-args.trials:]]):.0f} renders, "
                       f"{np.mean([r['seconds'] for r in rows[-args.trials:]]):.1f} s/fit)",
                       flush=True)
+    table = _write_outputs(rows, args, levels, methods, list(meshes),
+                           time.perf_counter() - start)
     out = pathlib.Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    table = ["| mesh | method | " + " | ".join(f"{lv}°" if lv != "uniform" else "uniform"
-                                               for lv in levels) + " | renders (median) |",
-             "|---|---|" + "---|" * len(levels) + "---|"]
-    for mesh_name in meshes:
-        for method in methods:
-            sel = [r for r in rows if r["mesh"] == mesh_name and r["method"] == method]
-            cells = [f"{100 * np.mean([r['success'] for r in sel if r['level'] == lv]):.0f} %"
-                     for lv in levels]
-            table.append(f"| {mesh_name} | {method} | " + " | ".join(cells)
-                         + f" | {np.median([r['renders'] for r in sel]):.0f} |")
-    header = (f"Pose success rates ({args.trials} trials per cell, {args.size}², seeds from "
-              f"{args.seed}; success = rotation < 1° and translation < 1 % of the diameter; "
-              f"{time.perf_counter() - start:.0f} s)\n\n")
-    _write(out / "pose_success.md", header + "\n".join(table) + "\n")
-    _write(out / "pose_success.json", json.dumps(
-        {"trials": args.trials, "size": args.size, "seed": args.seed, "levels": levels,
-         "methods": methods, "meshes": list(meshes), "rows": rows,
-         "seconds": time.perf_counter() - start}, indent=2) + "\n")
-    _plot(rows, levels, methods, list(meshes), out / "pose_success.png")
     print("\n".join(table))
     print(f"wrote {out}/pose_success.md, .json, .png")
     return 0
