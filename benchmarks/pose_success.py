@@ -65,6 +65,11 @@ def _axis_rotation(rng, degrees: float) -> np.ndarray:
     return Rotation.from_rotvec(math.radians(degrees) * axis / np.linalg.norm(axis)).as_matrix()
 
 
+def _level_key(level: str) -> int:
+    """A fixed number per level: its index in `LEVELS`, else its degrees (rounded) + 10."""
+    return LEVELS.index(level) if level in LEVELS else 10 + round(float(level))
+
+
 def _unit(rng) -> np.ndarray:
     v = rng.normal(size=3)
     return v / np.linalg.norm(v)
@@ -268,10 +273,12 @@ def main(argv=None) -> int:
             meshes[name] = scene_for(m, args.size)
     rows, start = [], time.perf_counter()
     for mesh_name, scene in meshes.items():
-        for lv_index, lv in enumerate(levels):
+        for lv in levels:
             for method in methods:
                 for k in range(args.trials):
-                    seed = args.seed + 1000 * lv_index + k
+                    # The level's own number, not its place in --levels: every run pairs
+                    # its trials with every other run's.
+                    seed = args.seed + 1000 * _level_key(lv) + k
                     target_pose, initial_pose = trial_poses(lv, seed)
                     ok, deg, dist, renders, seconds = run_trial(scene, target_pose,
                                                                 initial_pose, method, args.size)
