@@ -33,14 +33,12 @@ classical calibration baseline.
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Sequence
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Float
 
 import diffrast as dr
 

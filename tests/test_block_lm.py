@@ -1,10 +1,8 @@
 """`fitting.block_lm` (Schur-complement Levenberg–Marquardt) against scipy's least_squares on
 the same problem written as one flat parameter vector."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from scipy.optimize import least_squares
 
 from fitting.block_lm import block_lm

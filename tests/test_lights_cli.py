@@ -3,7 +3,6 @@ rendered by diffrast, the outputs, and usage errors."""
 
 import json
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
