@@ -43,6 +43,7 @@ from jaxtyping import Array, Float
 import diffrast as dr
 
 from .block_lm import block_lm
+from .reparam import _tangent_basis
 
 __all__ = ["PhotoSet", "LightSetFit", "fit_lights", "lambertian_lights", "LIGHT_KINDS",
            "ALBEDO_KINDS"]
@@ -296,10 +297,7 @@ class _LocalPlus(eqx.Module):
         l_j = dict(l_j)
         if self.light == "directional":
             w = l_j["where"]
-            helper = jnp.eye(3, dtype=w.dtype)[jnp.argmin(jnp.abs(w))]
-            e1 = jnp.cross(w, helper)
-            e1 = e1 / jnp.linalg.norm(e1)
-            e2 = jnp.cross(w, e1)
+            e1, e2 = _tangent_basis(w)
             moved = w + d[0] * e1 + d[1] * e2
             l_j["where"] = moved / jnp.linalg.norm(moved)
             l_j["log_e"] = l_j["log_e"] + d[2:5]

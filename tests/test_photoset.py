@@ -170,3 +170,32 @@ def test_diligent_ball_lights_from_real_photos(tmp_path):
     assert ours["mean_deg"] < baseline["mean_deg"] - 0.1
     assert ours["max_deg"] < baseline["max_deg"] - 0.2
     assert 0.74 <= baseline["mean_deg"] <= 0.80  # the baseline itself is as the data README says
+
+
+@pytest.mark.parametrize("light,specular", [("directional", "blinn"), ("point", "phong")])
+def test_photo_model_gradients_match_finite_differences(light, specular):
+    """The per-photo residuals `fit_lights` differentiates (forward mode in `block_lm`), in
+    the light's direction/position, log-intensity and the shared albedo, ks and shininess:
+    float64, forward and reverse mode."""
+    from jax.test_util import check_grads
+
+    from fitting.photoset import _Model, _view_vectors
+
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(3, 50))
+    n /= np.linalg.norm(n, axis=0)
+    n[2] = np.abs(n[2])
+    points = jnp.asarray(5.0 * n)
+    view = _view_vectors(jnp.array([0.0, 0.0, 1.0, 0.0]), points)
+    data = dict(I=jnp.asarray(rng.uniform(0, 0.5, (3, 50))), w=jnp.ones(50))
+    model = _Model(light, specular)
+    where0 = jnp.array([0.3, 0.2, 0.93]) if light == "directional" else jnp.array([8.0, 5.0, 20.0])
+
+    def f(where, log_e, log_color, log_ks, log_ns):
+        s = dict(points=points, normals=jnp.asarray(n), view=view, albedo=jnp.ones((3, 50)),
+                 log_color=log_color, log_ks=log_ks, log_ns=log_ns)
+        return model(s, dict(where=where, log_e=log_e), data)
+
+    check_grads(f, (where0, jnp.array([0.1, -0.2, 0.0]), jnp.array([-0.1, 0.0, 0.2]),
+                    jnp.array(-1.5), jnp.array(2.5)), order=1, modes=("fwd", "rev"),
+                atol=1e-6, rtol=1e-6, eps=1e-6)
