@@ -4,6 +4,7 @@ The data flow, one module per stage (read them in this order):
 
     scene        Scene, Mesh, cameras, lights, Material    render.py, mesh.py, camera.py,
                                                            shading.py, io.py, mesh_io.py
+                 (several parts; padded mesh batches)      parts.py
     transforms   model → world → eye → clip (p' = M @ p)   transforms.py, rotations.py,
                                                            projections.py, matrix_stack.py,
                                                            scene_graph.py
@@ -53,6 +54,8 @@ from .mesh import face_normals as face_normals
 from .mesh import merge_meshes as merge_meshes
 from .mesh import transform_mesh as transform_mesh
 from .mesh import vertex_normals as vertex_normals
+from .parts import pad_meshes as pad_meshes
+from .parts import stack_materials as stack_materials
 from .primitives import cube as cube
 from .primitives import default_object as default_object
 from .primitives import icosphere as icosphere
@@ -84,6 +87,6 @@ __all__ = [
     "atomic_path", "bicycle", "clip_near", "cube", "default_object", "enable_compile_cache", "face_areas",
     "face_normals", "flatten", "icosphere", "illuminate", "interpolate", "interrupt",
     "load_image", "load_image_levels", "load_mesh", "merge_meshes", "plan_capacity", "project",
-    "render", "sample_texture", "shade", "save_gif", "save_image", "save_mesh", "to_uint8", "torus",
+    "pad_meshes", "render", "sample_texture", "shade", "stack_materials", "save_gif", "save_image", "save_mesh", "to_uint8", "torus",
     "traced_checks", "transform_mesh", "transforms", "vertex_normals", "world_matrices",
 ]

@@ -25,17 +25,18 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from . import _vec as V
 from ._numerics import as_float
 from .capacity import radius_px
 from .checks import traced_checks, traced_checks_mode
-from .fragments import make_fragments
+from .fragments import gather_triangle, make_fragments
+from .parts import material_rows
 from .raster import expand_fragments, pixel_bounds, pixel_centres
 from .render import OVERFLOW_MESSAGE, RenderSettings, Scene, prepare_call
 from .shading import Material, as_viewer, illuminate_vec
-from .surface import phong_inputs, prepare_surface
+from .surface import fragment_material, phong_inputs, prepare_surface
 from .triangles import window_triangles, world_mesh
 from .visibility import zbuffer
 
@@ -49,7 +50,9 @@ class GBuffer(eqx.Module):
     shading normal; `color` Float[H W 3] the object colour `C_obj`; `covered` Bool[H W]
     (False on the background, where the other fields are 0); `viewer` Float[4] the
     camera's homogeneous viewer (`AbstractCamera.viewer`); `overflow` Bool[] whether the
-    z-buffer needed more fragment slots than planned.
+    z-buffer needed more fragment slots than planned; `part` Int[H W] the visible part of a
+    multi-part scene (`diffrast.parts`; 0 for one part and on the background), which picks
+    each pixel's material from a stacked one in `shade`.
     """
 
     position: Float[Array, "H W 3"]
@@ -58,6 +61,7 @@ class GBuffer(eqx.Module):
     covered: Bool[Array, "H W"]
     viewer: Float[Array, "4"]
     overflow: Bool[Array, ""]
+    part: Int[Array, "H W"]
 
 
 def gbuffer(scene: Scene, settings: RenderSettings | None = None) -> GBuffer:
@@ -95,7 +99,8 @@ def _gbuffer(scene: Scene, settings: RenderSettings, capacity: int, chunk: int,
         slots = expand_fragments(pixel_bounds(tris, width, height, radius_px(scene, settings)),
                                  width, height, capacity)
         surface = prepare_surface(mesh, scene.model, cam, scene.material, scene.lights,
-                                  "phong", two_sided=not settings.cull_backfaces, tris=tris)
+                                  "phong", two_sided=not settings.cull_backfaces, tris=tris,
+                                  parts=scene.parts)
         winner = zbuffer(tris, slots, width, height, chunk)
         num_tris = tris.valid.shape[0]
         covered = winner < num_tris
@@ -103,7 +108,13 @@ def _gbuffer(scene: Scene, settings: RenderSettings, capacity: int, chunk: int,
         px, py = pixel_centres(rows, cols, height, tris.area2.dtype)
         frags = make_fragments(tris, jnp.minimum(winner, num_tris - 1), px, py, covered,
                                clamp_outside=False)
-        p, normal, c_obj = phong_inputs(surface, frags, scene.material)
+        p, normal, c_obj = phong_inputs(surface, frags,
+                                        fragment_material(surface, frags, scene.material))
+        if surface.part is None:
+            part = jnp.zeros((height, width), jnp.int32)
+        else:
+            part = jnp.where(covered, gather_triangle(surface.part, frags)[0], 0)
+            part = part.reshape(height, width)
 
         def image(v):
             v = V.stack(V.where(covered, v, (0.0, 0.0, 0.0)))
@@ -111,7 +122,7 @@ def _gbuffer(scene: Scene, settings: RenderSettings, capacity: int, chunk: int,
 
         return GBuffer(position=image(p), normal=image(normal), color=image(c_obj),
                        covered=covered.reshape(height, width), viewer=surface.viewer,
-                       overflow=slots.overflow)
+                       overflow=slots.overflow, part=part)
 
 
 def shade(g: GBuffer, material: Material, lights, background=(0.0, 0.0, 0.0)
@@ -121,7 +132,9 @@ def shade(g: GBuffer, material: Material, lights, background=(0.0, 0.0, 0.0)
     **Arguments:**
 
     - `g`: a `GBuffer` (or one with a leading batch axis under `vmap`).
-    - `material`: a `Material` (its `color` is not used: `g.color` is the object colour).
+    - `material`: a `Material` (its `color` is not used: `g.color` is the object colour);
+      stacked (`diffrast.stack_materials`, a multi-part scene's), each pixel takes the
+      material of its part `g.part`.
     - `lights`: a sequence of lights.
     - `background`: `[3]` the colour of uncovered pixels.
 
@@ -137,5 +150,5 @@ def shade(g: GBuffer, material: Material, lights, background=(0.0, 0.0, 0.0)
     if background.shape != (3,):
         raise ValueError(f"shade(background=...) must have shape (3,); got {background.shape}")
     rgb = illuminate_vec(V.unstack(g.position), V.unstack(g.normal), as_viewer(g.viewer),
-                         V.unstack(g.color), material, lights)
+                         V.unstack(g.color), material_rows(material, g.part), lights)
     return V.stack(V.where(g.covered, rgb, V.const(background)))

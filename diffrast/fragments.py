@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float, Int, Shaped
 
 from ._numerics import clamp, ramp, safe_divide
 from .raster import Triangles, TriRow, TriRows3, both_slots, edge_functions, gather_corners
@@ -134,7 +134,7 @@ def face_corner_values(tris: Triangles, corners: Float[Array, "F 3 C"]) -> Corne
     return tuple(out)
 
 
-def per_triangle(values: Float[Array, "F C"]) -> PerTriangle:
+def per_triangle(values: Shaped[Array, "F C"]) -> tuple[Shaped[Array, " T"], ...]:
     """Per-face values copied to both sub-triangles of each face: a tuple of `C` Float[T]."""
     return tuple(both_slots(values[:, c]) for c in range(values.shape[-1]))
 
@@ -157,6 +157,7 @@ def interpolate(
     return tuple(jnp.stack(out)) if stacked else tuple(out)
 
 
-def gather_triangle(values: PerTriangle, frags: Fragments) -> tuple[Float[Array, " N"], ...]:
+def gather_triangle(values: tuple[Shaped[Array, " T"], ...], frags: Fragments
+                    ) -> tuple[Shaped[Array, " N"], ...]:
     """Per-triangle values (from `per_triangle`) at the fragments: one Float[N] per channel."""
     return tuple(v[frags.tri] for v in values)

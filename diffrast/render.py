@@ -36,6 +36,7 @@ from .capacity import _fragments_needed as _fragments_needed  # read by benchmar
 from .capacity import estimate_memory as estimate_memory
 from .checks import check, traced_checks, traced_checks_mode
 from .mesh import Mesh
+from .parts import check_parts, graph_parts, is_stacked, merge_parts, stack_materials
 from .raster import expand_fragments, pixel_bounds
 from .shading import Light, Material, check_lights, check_values
 from .surface import SHADING_MODES, prepare_surface
@@ -51,15 +52,24 @@ MEMORY_LIMIT = 8 * 2**30
 
 
 class Scene(eqx.Module):
-    """A mesh placed in the world by `model` (4x4, T·R·S), seen by `camera`, lit by `lights`."""
+    """A mesh placed in the world by `model` (4x4, T·R·S), seen by `camera`, lit by `lights`.
+
+    **Fields:** `mesh` a `Mesh`; `camera` a diffrast camera; `lights` a tuple of lights;
+    `material` a `Material`; `model` `[4 4]`; `parts` None, or for a scene of several parts
+    (`diffrast.parts`) the part of every vertex `[V]` int, with `model` `[K 4 4]` (one
+    matrix per part) and a stacked `material` (`diffrast.stack_materials`, leaves `[K]`).
+    Build multi-part scenes with `Scene.from_parts` or `Scene.from_graph`.
+    """
 
     mesh: Mesh
     camera: AbstractCamera
     lights: tuple[Light, ...]
     material: Material
-    model: Float[Array, "4 4"]
+    model: Float[Array, "4 4"] | Float[Array, "K 4 4"]
+    parts: Int[Array, " V"] | None
 
-    def __init__(self, mesh: Mesh, camera: AbstractCamera, lights, material: Material, model=None):
+    def __init__(self, mesh: Mesh, camera: AbstractCamera, lights, material: Material, model=None,
+                 parts=None):
         if not isinstance(mesh, Mesh):
             raise TypeError(f"Scene(mesh=...) must be a diffrast.Mesh; got {type(mesh).__name__}")
         if not isinstance(camera, AbstractCamera):
@@ -78,9 +88,62 @@ class Scene(eqx.Module):
         if model is None:
             model = jnp.eye(4, dtype=mesh.vertices.dtype)
         model = as_float(model)
-        if model.shape != (4, 4):
-            raise ValueError(f"Scene(model=...) must be a 4x4 matrix; got shape {model.shape}")
+        if parts is None:
+            if model.shape != (4, 4):
+                raise ValueError(f"Scene(model=...) must be a 4x4 matrix; got shape "
+                                 f"{model.shape} (several matrices need parts=...)")
+            if is_stacked(material):
+                raise ValueError("Scene(material=...) is stacked (one per part); a multi-part "
+                                 "scene needs parts=... (see Scene.from_parts)")
+        else:
+            parts = check_parts(parts, mesh.num_vertices, model, material)
         self.model = model
+        self.parts = parts
+
+    @classmethod
+    def from_parts(cls, meshes, camera: AbstractCamera, lights, materials, models=None
+                   ) -> Scene:
+        """A scene of several parts, each mesh with its own material and model matrix.
+
+        **Arguments:**
+
+        - `meshes`: `K` meshes, each in its own object coordinates (vertex colours and uvs
+          on all or none; uvs share one texture).
+        - `camera`, `lights`: as for `Scene`.
+        - `materials`: `K` materials (one `specular` model), or one for every part.
+        - `models`: `K` `[4 4]` matrices, or a `[K 4 4]` array (default: identities).
+
+        **Returns:** a `Scene` with `parts` set; its `model` `[K 4 4]` and stacked
+        `material` are leaves like a one-part scene's (differentiable, fittable).
+        """
+        mesh, parts = merge_parts(meshes)
+        k = len(list(meshes))
+        if isinstance(materials, Material):
+            materials = [materials] * k
+        materials = list(materials)
+        if len(materials) != k:
+            raise ValueError(f"Scene.from_parts(materials=...) must hold one Material per mesh "
+                             f"({k}); got {len(materials)}")
+        dtype = mesh.vertices.dtype
+        if models is None:
+            models = jnp.broadcast_to(jnp.eye(4, dtype=dtype), (k, 4, 4))
+        elif not hasattr(models, "shape"):
+            models = jnp.stack([as_float(m) for m in models])
+        models = as_float(models)
+        if models.shape != (k, 4, 4):
+            raise ValueError(f"Scene.from_parts(models=...) must hold {k} 4x4 matrices (one per "
+                             f"mesh); got shape {models.shape}")
+        return cls(mesh, camera, lights, stack_materials(materials), models, parts)
+
+    @classmethod
+    def from_graph(cls, root, camera: AbstractCamera, lights, material: Material | None = None,
+                   parent=None) -> Scene:
+        """The scene of a scene graph (`diffrast.Node`): one part per node with a mesh, its
+        model the node's world matrix, its material the node's own (`Node.material`) or
+        `material`. Differentiable in every node transform (`Scene.from_graph` inside the
+        function you differentiate)."""
+        meshes, models, materials, _ = graph_parts(root, parent, material)
+        return cls.from_parts(meshes, camera, lights, materials, jnp.stack(models))
 
 
 class RenderSettings(eqx.Module):
@@ -228,7 +291,7 @@ def _render_stages(scene: Scene, settings: RenderSettings, capacity: int,
     slots = expand_fragments(pixel_bounds(tris, width, height, radius), width, height, capacity)
     surface = prepare_surface(mesh, scene.model, cam, scene.material, scene.lights,
                               settings.shading, two_sided=not cull, tris=tris,
-                              stacked=settings.mode == "soft")
+                              stacked=settings.mode == "soft", parts=scene.parts)
     background = settings.background.astype(tris.area2.dtype)
     if settings.mode == "hard":
         winner = zbuffer(tris, slots, width, height, chunk)

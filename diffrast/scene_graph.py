@@ -29,6 +29,7 @@ from ._typing import Mat4Like, Scalar, Vec3Like
 
 if TYPE_CHECKING:
     from .mesh import Mesh
+    from .shading import Material
 
 __all__ = ["NodeTransform", "Node", "world_matrices", "flatten", "bicycle"]
 
@@ -92,12 +93,15 @@ def _local_matrix(translation, rotation, scale, pivot) -> Float[Array, "4 4"]:
 
 class Node(eqx.Module):
     """A scene-graph node: a `name` (static, unique in its tree), a local `transform`, an
-    optional `mesh` (a `diffrast.mesh.Mesh` in the node's local coordinates) and `children`."""
+    optional `mesh` (a `diffrast.mesh.Mesh` in the node's local coordinates), `children`
+    and an optional `material` (a `diffrast.Material`, used by `Scene.from_graph`, where
+    every node with a mesh becomes a part with its own matrix and material)."""
 
     name: str = eqx.field(static=True)
     transform: NodeTransform
     mesh: Mesh | None
     children: tuple[Node, ...]
+    material: Material | None
 
     def __init__(
         self,
@@ -105,6 +109,7 @@ class Node(eqx.Module):
         transform: NodeTransform | None = None,
         mesh=None,
         children: Sequence[Node] = (),
+        material=None,
     ):
         if not isinstance(name, str) or not name:
             raise ValueError(f"Node: `name` must be a non-empty str, got {name!r}")
@@ -120,10 +125,16 @@ class Node(eqx.Module):
         for i, child in enumerate(children):
             if not isinstance(child, Node):
                 raise TypeError(f"Node({name!r}): `children[{i}]` must be a Node, got {child!r}")
+        from .shading import Material
+
+        if material is not None and not isinstance(material, Material):
+            raise TypeError(f"Node({name!r}): `material` must be a diffrast.Material or None, "
+                            f"got {type(material).__name__}")
         self.name = name
         self.transform = transform
         self.mesh = mesh
         self.children = children
+        self.material = material
 
 
 def _walk(root: Node, parent: Mat4Like | None):

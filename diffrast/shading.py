@@ -276,7 +276,7 @@ def illuminate_vec(points: V.Vec3, normals: V.Vec3, viewer: Float[Array, "4"], c
         spec = jnp.where(lit, safe_pow(cos_spec, material.shininess), 0)
         diffuse = V.add(diffuse, V.scale(rgb, material.kd * ramp(n_dot_l) * att))
         specular = V.add(specular, V.scale(rgb, material.ks * spec * att))
-    amb = V.const(material.ka * ambient)
+    amb = tuple(material.ka * ambient[c] for c in range(3))  # ka: [] or [N] (per point)
     color = V.add(V.mul(c_obj, V.add(amb, diffuse)), specular)
     return tuple(clamp(ci, 0, 1) for ci in color)
 

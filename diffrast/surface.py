@@ -18,7 +18,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from . import _vec as V
 from . import transforms as tf
@@ -33,6 +33,7 @@ from .fragments import (
     per_triangle,
 )
 from .mesh import face_normals, vertex_normals
+from .parts import face_parts, material_rows, world_normals, world_points
 from .raster import Triangles
 from .shading import Material, illuminate, illuminate_vec, sample_texture
 
@@ -45,7 +46,8 @@ class Surface(eqx.Module):
     Corner values are nested tuples `[c][k]` of Float[T] rows (`diffrast.fragments.
     corner_values`), per-triangle values tuples `[c]` of rows (`per_triangle`). `color` is
     `C_obj` at the corners (None: the material colour everywhere); `lit` holds the pre-lit
-    colours, per triangle for flat and per corner for Gouraud shading, None for Phong.
+    colours, per triangle for flat and per corner for Gouraud shading, None for Phong;
+    `part` the part of every triangle (Phong shading of a multi-part scene, else None).
     """
 
     view_depth: Corners
@@ -58,6 +60,7 @@ class Surface(eqx.Module):
     centroid: PerTriangle | None
     viewer: Float[Array, "4"]
     lit: Corners | PerTriangle | None
+    part: tuple[Int[Array, " T"]] | None
     shading: str = eqx.field(static=True)
     two_sided: bool = eqx.field(static=True)
     stacked: bool = eqx.field(static=True, default=False)  # see fragments.interpolate
@@ -74,12 +77,18 @@ def _towards_eye_vec(normal: V.Vec3, point: V.Vec3, viewer) -> V.Vec3:
 
 
 def prepare_surface(mesh, model, camera, material: Material, lights, shading: str,
-                    two_sided: bool, tris: Triangles, stacked: bool = False) -> Surface:
-    """World-space geometry and (for flat/Gouraud) the lit colours, differentiably."""
+                    two_sided: bool, tris: Triangles, stacked: bool = False,
+                    parts=None) -> Surface:
+    """World-space geometry and (for flat/Gouraud) the lit colours, differentiably.
+
+    `parts` (`[V]`, with `model` `[K 4 4]` and a stacked `material`): a multi-part scene
+    (`diffrast.parts`); every vertex, face and fragment uses its part's matrix and material.
+    """
     if shading not in SHADING_MODES:
         raise ValueError(f"shading must be one of {SHADING_MODES}; got {shading!r}")
     faces = mesh.faces
-    world = tf.transform_points(model, mesh.vertices)
+    world = world_points(model, parts, mesh.vertices)
+    fparts = face_parts(parts, faces)
     view_depth = -tf.transform_points(camera.view, world)[:, 2]
     viewer = camera.viewer
     dtype = world.dtype
@@ -87,40 +96,45 @@ def prepare_surface(mesh, model, camera, material: Material, lights, shading: st
     depth_c = corner_values(tris, faces, view_depth[:, None])
     fields = dict(view_depth=depth_c, position=None, normal=None, color=None, uv=None,
                   texture=None, face_normal=None, centroid=None, viewer=viewer, lit=None,
-                  shading=shading, two_sided=two_sided, stacked=stacked)
+                  part=None, shading=shading, two_sided=two_sided, stacked=stacked)
     if shading == "flat":
         fn = face_normals(world, faces)
         centroid = jnp.mean(world[faces], axis=1)
+        face_material = material_rows(material, fparts)
         if textured:
             col = sample_texture(mesh.texture, jnp.mean(mesh.uvs[faces], axis=1))
         elif mesh.colors is not None:
             col = jnp.mean(mesh.colors.astype(dtype)[faces], axis=1)
         else:
-            col = jnp.broadcast_to(material.color.astype(dtype), fn.shape)
+            col = jnp.broadcast_to(face_material.color.astype(dtype), fn.shape)
         n = _towards_eye(fn, centroid, viewer) if two_sided else fn
-        fields.update(lit=per_triangle(illuminate(centroid, n, viewer, col, material, lights)),
+        lit = illuminate(centroid, n, viewer, col, face_material, lights)
+        fields.update(lit=per_triangle(lit),
                       face_normal=per_triangle(fn), centroid=per_triangle(centroid))
         return Surface(**fields)
     if mesh.normals is None:
         obj_normals = vertex_normals(mesh.vertices, faces)
     else:
         obj_normals = mesh.normals
-    normals = safe_normalize(obj_normals @ tf.normal_matrix(model).T)
+    normals = safe_normalize(world_normals(model, parts, obj_normals))
     fields.update(normal=corner_values(tris, faces, normals))
     if shading == "gouraud":
+        vertex_material = material_rows(material, parts)
         if textured:
             col = sample_texture(mesh.texture, mesh.uvs)
         elif mesh.colors is not None:
             col = mesh.colors.astype(dtype)
         else:
-            col = jnp.broadcast_to(material.color.astype(dtype), world.shape)
+            col = jnp.broadcast_to(vertex_material.color.astype(dtype), world.shape)
         n = _towards_eye(normals, world, viewer) if two_sided else normals
-        lit = illuminate(world, n, viewer, col, material, lights)
+        lit = illuminate(world, n, viewer, col, vertex_material, lights)
         fields.update(lit=corner_values(tris, faces, lit))
         if two_sided:
             fields.update(position=corner_values(tris, faces, world))
         return Surface(**fields)
     fields.update(position=corner_values(tris, faces, world))
+    if fparts is not None:
+        fields.update(part=per_triangle(fparts[:, None]))
     if textured:
         fields.update(uv=corner_values(tris, faces, mesh.uvs), texture=mesh.texture)
     elif mesh.colors is not None:
@@ -151,10 +165,19 @@ def shade(surface: Surface, frags: Fragments, material: Material, lights):
             p = tuple(interpolate(surface.position, frags, surface.stacked))
             normal = _towards_eye_vec(normal, p, surface.viewer)
         return rgb, normal, depth
+    material = fragment_material(surface, frags, material)
     p, normal, c_obj = phong_inputs(surface, frags, material, normal, depth)
     rgb = illuminate_vec(p, normal, surface.viewer, c_obj, material, lights)
     rgb = tuple(jnp.broadcast_to(c, depth.shape) for c in rgb)
     return jax.lax.optimization_barrier((rgb, normal, depth))
+
+
+def fragment_material(surface: Surface, frags: Fragments, material: Material) -> Material:
+    """The material of every fragment: its triangle's part's (leaves `[N]`) in a multi-part
+    scene, else `material` itself."""
+    if surface.part is None:
+        return material
+    return material_rows(material, gather_triangle(surface.part, frags)[0])
 
 
 def phong_inputs(surface: Surface, frags: Fragments, material: Material, normal=None,
@@ -162,7 +185,8 @@ def phong_inputs(surface: Surface, frags: Fragments, material: Material, normal=
     """`(position, normal, c_obj)` of fragments for per-pixel (Phong) lighting, `Vec3`s of
     `[N]` rows: the interpolated world position, the renormalised interpolated normal
     (turned towards the viewer when two-sided) and the object colour (texture, vertex colours
-    or the material's)."""
+    or the material's). `material` is the fragments' (`fragment_material`): its colour is
+    `[3]`, or `[N 3]` per fragment."""
     if depth is None:
         depth = fragment_depth(surface, frags)
     if normal is None:
@@ -178,6 +202,8 @@ def phong_inputs(surface: Surface, frags: Fragments, material: Material, normal=
         c_obj = V.unstack(sample_texture(surface.texture, jnp.stack(uv, axis=-1)))
     elif surface.color is not None:
         c_obj = tuple(interpolate(surface.color, frags, surface.stacked))
+    elif material.color.ndim == 2:
+        c_obj = V.unstack(material.color.astype(depth.dtype))
     else:
         c_obj = V.const(material.color.astype(depth.dtype))
     c_obj = tuple(jnp.broadcast_to(c, depth.shape) for c in c_obj)

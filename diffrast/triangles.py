@@ -5,10 +5,9 @@ from __future__ import annotations
 import dataclasses
 from typing import TYPE_CHECKING
 
-import jax.numpy as jnp
-
 from . import transforms as tf
 from .mesh import Mesh, vertex_normals
+from .parts import world_points, world_winding
 from .raster import Triangles, setup_triangles
 
 if TYPE_CHECKING:
@@ -20,17 +19,16 @@ __all__ = ["window_triangles", "world_mesh"]
 def world_mesh(scene: Scene) -> Mesh:
     """`scene.mesh` with its faces counter-clockwise seen from outside *in the world*.
 
-    A mirroring model (`det(model[:3, :3]) < 0`) reverses every face's winding, as
-    `transform_mesh` does, so rendering with `model` equals rendering
-    `transform_mesh(mesh, model)` (back-face culling and face normals included). Vertex
-    normals are taken from the object-space mesh before the flip (then mapped by the normal
-    matrix), so they stay outward too.
+    A mirroring model (`det(model[:3, :3]) < 0`; per part in a multi-part scene) reverses
+    the winding of its faces, as `transform_mesh` does, so rendering with `model` equals
+    rendering `transform_mesh(mesh, model)` (back-face culling and face normals included).
+    Vertex normals are taken from the object-space mesh before the flip (then mapped by the
+    normal matrix), so they stay outward too.
     """
     mesh = scene.mesh
-    mirror = jnp.linalg.det(scene.model[:3, :3]) < 0
     normals = mesh.normals if mesh.normals is not None else vertex_normals(mesh.vertices,
                                                                            mesh.faces)
-    faces = jnp.where(mirror, mesh.faces[:, ::-1], mesh.faces)
+    faces = world_winding(scene.model, scene.parts, mesh.faces)
     return dataclasses.replace(mesh, faces=faces, normals=normals)
 
 
@@ -49,7 +47,7 @@ def window_triangles(scene: Scene, settings: RenderSettings, mesh: Mesh | None =
     """
     cam = scene.camera
     mesh = world_mesh(scene) if mesh is None else mesh
-    world = tf.transform_points(scene.model, mesh.vertices)
+    world = world_points(scene.model, scene.parts, mesh.vertices)
     clip = tf.transform_points_homogeneous(cam.projection @ cam.view, world)
     return setup_triangles(clip, mesh.faces, cam.width, cam.height, settings.cull_backfaces,
                            exact=settings.mode == "hard")
