@@ -14,7 +14,8 @@ an unconstrained offset `u` (flat, `[size]`) to a user value, with `u = 0` givin
 
 `Rigid` is the right perturbation `M = P0 · exp(δ) · S` of a T·R·S matrix `M0 = P0 · S` (δ
 expressed in the object's own frame; see `fitting.lie`); `mode="rotation"` or
-`"translation"` frees only half of δ.
+`"translation"` frees only half of δ; a stack `[K 4 4]` (a multi-part scene's model) is K
+such poses (`6K` parameters).
 `UnitDirection` rotates the initial direction about axes `e₁, e₂ ⊥ base`, so its two
 parameters are exactly the two degrees of freedom of a direction (no gauge freedom).
 `inverse(value)` returns the `u` that reproduces `value` (the round trip).
@@ -189,32 +190,48 @@ class Rigid(eqx.Module):
     (rotation about the object's origin), `"translation"` only `v` (3 parameters each).
     `scale` are the column norms of `M0`'s linear part (the first negated when its
     determinant is negative): exact for a T·R·S matrix, and `S = I` for a rigid one.
+
+    A stack of matrices `[K 4 4]` (the model of a multi-part scene, `diffrast.parts`) is
+    `K` independent poses: `u` is their twists one after another (`6K` or `3K` values),
+    labelled `name[k].translation`, `name[k].rotation_vector_deg`.
     """
 
-    base: Float[Array, "4 4"]
-    scale: Float[Array, "3"]
+    base: Float[Array, "4 4"] | Float[Array, "K 4 4"]
+    scale: Float[Array, "3"] | Float[Array, "K 3"]
     mode: str = eqx.field(static=True)
 
     def __init__(self, base, mode: str = "full", *, name: str = "pose"):
         if mode not in RIGID_MODES:
             raise ValueError(f"Rigid(mode=...) must be one of {RIGID_MODES}; got {mode!r}")
         M = _as_float(base)
-        if M.shape != (4, 4):
-            raise ValueError(f"{name}: a rigid parameter needs a 4x4 matrix; got shape "
-                             f"{M.shape}")
-        A = M[:3, :3]
-        scale = jnp.linalg.norm(A, axis=0)
+        if M.shape[-2:] != (4, 4) or M.ndim not in (2, 3):
+            raise ValueError(f"{name}: a rigid parameter needs a 4x4 matrix (or a stack "
+                             f"[K, 4, 4] of them); got shape {M.shape}")
+        A = M[..., :3, :3]
+        scale = jnp.linalg.norm(A, axis=-2)
         if not isinstance(scale, jax.core.Tracer) and not bool(jnp.all(scale > 0)):
             raise ValueError(f"{name}: the matrix has a zero column (scale 0); it cannot be "
                              f"fitted on SE(3)")
-        scale = scale.at[0].multiply(jnp.where(jnp.linalg.det(A) < 0, -1.0, 1.0))
-        self.base = M.at[:3, :3].set(A / scale[None, :])
+        sign = jnp.where(jnp.linalg.det(A) < 0, -1.0, 1.0)
+        scale = scale.at[..., 0].multiply(sign)
+        self.base = M.at[..., :3, :3].set(A / scale[..., None, :])
         self.scale = scale
         self.mode = mode
 
     @property
+    def count(self) -> int | None:
+        """`K` for a stack of matrices, None for one."""
+        return self.base.shape[0] if self.base.ndim == 3 else None
+
+    @property
     def size(self) -> int:
-        return 6 if self.mode == "full" else 3
+        return (6 if self.mode == "full" else 3) * (self.count or 1)
+
+    def _each(self, fn, *args):
+        """`fn(base, scale, *args)` on the one matrix, or mapped over the stack."""
+        if self.count is None:
+            return fn(self.base, self.scale, *args)
+        return jax.vmap(fn)(self.base, self.scale, *args)
 
     def _twist(self, u: Float[ArrayLike, " k"]) -> Float[ArrayLike, "6"]:
         z = jnp.zeros((3,), u.dtype)
@@ -224,32 +241,54 @@ class Rigid(eqx.Module):
             return jnp.concatenate([z, u])
         return u
 
-    def __call__(self, u: Float[ArrayLike, " n"]) -> Float[Array, "4 4"]:
-        P = self.base @ lie.se3_exp(self._twist(u.astype(self.base.dtype)))
-        return P.at[:3, :3].multiply(self.scale[None, :])
+    def __call__(self, u: Float[ArrayLike, " n"]) -> Float[Array, "4 4"] | Float[Array, "K 4 4"]:
+        def one(base, scale, u):
+            P = base @ lie.se3_exp(self._twist(u.astype(base.dtype)))
+            return P.at[:3, :3].multiply(scale[None, :])
 
-    def _rigid(self, value) -> Float[Array, "4 4"]:
+        u = jnp.asarray(u)
+        return self._each(one, u if self.count is None else u.reshape(self.count, -1))
+
+    def _rigid(self, value) -> Float[Array, "4 4"] | Float[Array, "K 4 4"]:
         value = _as_float(value)
-        return value.at[:3, :3].divide(self.scale[None, :])
+        return value.at[..., :3, :3].divide(self.scale[..., None, :])
 
     def inverse(self, value) -> Float[Array, " n"]:
-        delta = lie.se3_log(lie.rigid_inverse(self.base) @ self._rigid(value))
-        if self.mode == "rotation":
-            return delta[:3]
-        if self.mode == "translation":
-            return delta[3:]
-        return delta
+        def one(base, _, rigid):
+            delta = lie.se3_log(lie.rigid_inverse(base) @ rigid)
+            if self.mode == "rotation":
+                return delta[:3]
+            if self.mode == "translation":
+                return delta[3:]
+            return delta
+
+        return jnp.ravel(self._each(one, self._rigid(value)))
 
     def parts(self, name: str) -> tuple[tuple[str, tuple[int, ...]], ...]:
-        return ((f"{name}.translation", (3,)), (f"{name}.rotation_vector_deg", (3,)))
+        if self.count is None:
+            return ((f"{name}.translation", (3,)), (f"{name}.rotation_vector_deg", (3,)))
+        return tuple(part for k in range(self.count)
+                     for part in ((f"{name}[{k}].translation", (3,)),
+                                  (f"{name}[{k}].rotation_vector_deg", (3,))))
 
     def labels(self, name: str) -> tuple[str, ...]:
         return _labels(self.parts(name))
 
-    def user_vector(self, value: Float[Array, "4 4"]) -> Float[Array, "6"]:
-        """`(translation, rotation vector in degrees)` of the rigid part of `value`."""
-        R = self._rigid(value)[:3, :3]
-        return jnp.concatenate([value[:3, 3], jnp.rad2deg(lie.so3_log(R))])
+    def user_vector(self, value) -> Float[Array, " m"]:
+        """`(translation, rotation vector in degrees)` of the rigid part of `value` (of
+        each matrix in turn for a stack)."""
+        def one(_, __, rigid, value):
+            return jnp.concatenate([value[:3, 3], jnp.rad2deg(lie.so3_log(rigid[:3, :3]))])
+
+        return jnp.ravel(self._each(one, self._rigid(value), _as_float(value)))
+
+    def twist_names(self, name: str) -> list[str]:
+        """One name per entry of `u`: `name.rotation` / `name.translation` (with `[k]` for a
+        stack), the halves of each twist `(ω, v)`."""
+        halves = {"full": ("rotation", "translation"), "rotation": ("rotation",),
+                  "translation": ("translation",)}[self.mode]
+        heads = [name] if self.count is None else [f"{name}[{k}]" for k in range(self.count)]
+        return [f"{head}.{h}" for head in heads for h in halves for _ in range(3)]
 
 
 def _tangent_basis(d: Float[Array, "3"]) -> tuple[Array, Array]:

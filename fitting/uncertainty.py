@@ -174,10 +174,8 @@ def _y_names(params: Params) -> list[str]:
     out: list[str] = []
     for name, r in zip(params.names, params.reparams):
         labels = r.labels(name)
-        if isinstance(r, Rigid):
-            halves = {"full": ("rotation", "translation"), "rotation": ("rotation",),
-                      "translation": ("translation",)}[r.mode]  # y is the twist (ω, v)
-            out += [f"{name}.{h}" for h in halves for _ in range(3)]
+        if isinstance(r, Rigid):  # y is the twist (ω, v), of each part of a stack
+            out += r.twist_names(name)
         elif len(labels) == r.size:
             out += list(labels)
         else:

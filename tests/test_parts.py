@@ -182,7 +182,8 @@ def test_padded_batch_under_vmap_equals_the_meshes_rendered_one_at_a_time():
                        for m in meshes)
         fixed = dr.RenderSettings(mode=mode, shading="phong", sigma=2e-4, gamma=1e-3,
                                   background=(0.1, 0.2, 0.3), capacity=capacity)
-        batch = jax.vmap(lambda m, s=fixed: dr.render(dr.Scene(m, cam, LIGHTS, MATS[0]), s))(padded)
+        batch = jax.vmap(lambda m, s=fixed: dr.render(dr.Scene(m, cam, LIGHTS, MATS[0]), s)
+                         )(padded)
         for b, m in enumerate(meshes):
             one = dr.render(dr.Scene(m, cam, LIGHTS, MATS[0]), fixed)
             for field in ("rgb", "alpha", "depth", "normal"):
@@ -245,3 +246,60 @@ def test_bad_parts_input_names_the_argument():
         dr.Node("x", material=(1, 0, 0))
     with pytest.raises(ValueError, match=r"node 'wheel1' has no material"):
         dr.Scene.from_graph(dr.bicycle(), cam, LIGHTS)
+
+
+# --------------------------------------------------------------------------- fitting parts
+
+
+def test_rigid_on_a_stack_is_each_pose_in_turn():
+    import fitting as ft
+
+    models = jnp.stack(_models())
+    stacked = ft.Rigid(models, name="model")
+    singles = [ft.Rigid(m) for m in models]
+    u = jnp.asarray(np.random.default_rng(3).standard_normal(12) * 0.3)
+    assert stacked.size == 12
+    np.testing.assert_allclose(stacked(u), jnp.stack([singles[0](u[:6]), singles[1](u[6:])]),
+                               atol=1e-14)
+    np.testing.assert_allclose(stacked.inverse(stacked(u)), u, atol=1e-10)
+    np.testing.assert_allclose(stacked.user_vector(stacked(u)), jnp.concatenate(
+        [singles[0].user_vector(singles[0](u[:6])), singles[1].user_vector(singles[1](u[6:]))]),
+        atol=1e-12)
+    assert stacked.labels("model")[6] == "model[1].translation[0]"
+    assert stacked.twist_names("model")[3] == "model[0].translation"
+    check_grads(stacked, (u,), order=1, modes=("fwd", "rev"), atol=1e-7, rtol=1e-7, eps=1e-6)
+    half = ft.Rigid(models, "translation")
+    assert half.size == 6 and half.labels("m")[-1] == "m[1].rotation_vector_deg[2]"
+
+
+@pytest.mark.slow  # an end-to-end fit (~40 s)
+@pytest.mark.filterwarnings("ignore:the residuals are far from independent")
+def test_fit_recovers_the_pose_of_every_part():
+    """Two cubes moved by different small rigid motions (up to 0.08 rad and 0.08 units);
+    one LM fit of `model[K 4 4]` on SE(3), one pose per part, recovers both from the image.
+
+    Not to machine precision: SoftRas' colour jumps where a far pair enters a pixel's
+    candidates (its weight dwarfs the background's at γ = 1e-3), so LM stops on a plateau
+    close to the truth; the bound is 4x below the start error.
+    """
+    import fitting as ft
+
+    cube = _meshes()[1]
+    cam = dr.PerspectiveCamera(eye=(0.3, 0.5, 3.2), target=(0.0, 0.0, 0.0), width=64,
+                               height=48)
+    models = jnp.stack([
+        tf.translate(jnp.array([-0.6, 0.0, 0.0])) @ tf.rotate_y(-0.6) @ tf.rotate_z(0.4)
+        @ tf.scale(0.6),
+        tf.translate(jnp.array([0.6, 0.0, 0.0])) @ tf.rotate_y(0.5) @ tf.rotate_x(0.3)
+        @ tf.scale(0.6)])
+    u = jnp.array([0.05, -0.08, 0.04, 0.06, -0.05, 0.03, -0.06, 0.05, 0.08, -0.05, 0.04, 0.06])
+    truth = ft.Rigid(models)(u)
+    settings = dr.RenderSettings(mode="soft", shading="phong", sigma=2e-4, gamma=1e-3)
+    target = dr.render(dr.Scene.from_parts([cube, cube], cam, LIGHTS, MATS, truth), settings)
+    start = dr.Scene.from_parts([cube, cube], cam, LIGHTS, MATS, models)
+    result = ft.fit(start, [np.asarray(target.rgb)], ft.Free(lambda s: s.model, ft.Rigid),
+                    settings=settings, steps=30, progress=False)
+    error = np.abs(np.asarray(ft.Rigid(models).inverse(result.scene.model)) - np.asarray(u))
+    assert error[:6].max() < 0.02 and error[6:].max() < 0.02, error
+    assert result.losses[-1] < result.losses[0] / 5
+    assert "model[1].rotation_vector_deg[2]" in result.values()
