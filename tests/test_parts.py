@@ -303,3 +303,21 @@ def test_fit_recovers_the_pose_of_every_part():
     assert error[:6].max() < 0.02 and error[6:].max() < 0.02, error
     assert result.losses[-1] < result.losses[0] / 5
     assert "model[1].rotation_vector_deg[2]" in result.values()
+
+
+def test_vmap_over_part_poses_equals_one_at_a_time():
+    """A batch of articulations (every part's matrix varies) with one mesh, under vmap."""
+    meshes, (a, b) = _meshes(), _models()
+    angles = jnp.array([0.0, 0.4, -0.7])
+
+    def one(angle):
+        models = jnp.stack([tf.rotate_z(angle) @ a,
+                            tf.translate(jnp.array([0.0, angle, 0.0])) @ b])
+        return dr.render(dr.Scene.from_parts(meshes, _camera(), LIGHTS, MATS, models),
+                         dr.RenderSettings(shading="phong", capacity=4096,
+                                           background=(0.1, 0.2, 0.3))).rgb
+
+    batch = jax.vmap(one)(angles)
+    for i, angle in enumerate(angles):
+        np.testing.assert_allclose(batch[i], one(angle), atol=1e-12)
+    assert float(jnp.abs(batch[1] - batch[0]).max()) > 0.1
