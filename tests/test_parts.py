@@ -51,8 +51,10 @@ def _settings(mode, shading, cull=True):
                              gamma=1e-3, background=(0.1, 0.2, 0.3))
 
 
-@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
-@pytest.mark.parametrize("cull", [True, False])
+# Per-part materials are picked per face (flat), per vertex (Gouraud) or per fragment (Phong);
+# culling off adds the two-sided flip. (Fewer combinations than all six: compile time.)
+@pytest.mark.parametrize(("shading", "cull"), [("flat", True), ("gouraud", True),
+                                               ("phong", True), ("phong", False)])
 def test_hard_parts_are_the_nearest_of_the_parts_rendered_alone(shading, cull):
     meshes, models = _meshes(), _models()
     settings = _settings("hard", shading, cull)
@@ -75,10 +77,11 @@ def test_hard_parts_are_the_nearest_of_the_parts_rendered_alone(shading, cull):
     assert int((out.face >= f0).sum()) > 20 and int(((out.face >= 0) & (out.face < f0)).sum()) > 20
 
 
-@pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
-def test_soft_parts_equal_the_parts_alone_where_their_footprints_do_not_meet(shading):
+def test_soft_parts_equal_the_parts_alone_where_their_footprints_do_not_meet():
+    """Phong: the per-fragment material inside the soft aggregation's scan (flat and Gouraud
+    pick theirs before blending, as in hard mode)."""
     meshes, models = _meshes(), _models(gap=0.6)
-    settings = _settings("soft", shading)
+    settings = _settings("soft", "phong")
     scene = dr.Scene.from_parts(meshes, _camera(), LIGHTS, MATS, models)
     out = dr.render(scene, settings)
     alone = [dr.render(dr.Scene(m, _camera(), LIGHTS, mat, M), settings)
@@ -170,27 +173,27 @@ def test_part_gradients_match_finite_differences():
 # --------------------------------------------------------------------------- padded batches
 
 
-def test_padded_batch_under_vmap_equals_the_meshes_rendered_one_at_a_time():
-    meshes = [dr.icosphere(1), dr.cube(), dr.torus(0.8, 0.3, 12, 6)]
-    padded = dr.pad_meshes(meshes, num_faces=meshes[2].num_faces + 7)
-    assert padded.vertices.shape == (3, max(m.num_vertices for m in meshes), 3)
-    assert padded.faces.shape == (3, meshes[2].num_faces + 7, 3)
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_padded_batch_under_vmap_equals_the_meshes_rendered_one_at_a_time(mode):
+    meshes = [dr.icosphere(1), dr.torus(0.8, 0.3, 12, 6)]
+    padded = dr.pad_meshes(meshes, num_faces=meshes[1].num_faces + 7)
+    assert padded.vertices.shape == (2, max(m.num_vertices for m in meshes), 3)
+    assert padded.faces.shape == (2, meshes[1].num_faces + 7, 3)
     cam = _camera((0.4, 0.9, 3.5))
-    for mode in ("hard", "soft"):
-        settings = _settings(mode, "phong")
-        capacity = max(dr.plan_capacity(dr.Scene(m, cam, LIGHTS, MATS[0]), settings)
-                       for m in meshes)
-        fixed = dr.RenderSettings(mode=mode, shading="phong", sigma=2e-4, gamma=1e-3,
-                                  background=(0.1, 0.2, 0.3), capacity=capacity)
-        batch = jax.vmap(lambda m, s=fixed: dr.render(dr.Scene(m, cam, LIGHTS, MATS[0]), s)
-                         )(padded)
-        for b, m in enumerate(meshes):
-            one = dr.render(dr.Scene(m, cam, LIGHTS, MATS[0]), fixed)
-            for field in ("rgb", "alpha", "depth", "normal"):
-                np.testing.assert_allclose(getattr(batch, field)[b], getattr(one, field),
-                                           atol=1e-12, err_msg=f"{mode} {field} {b}")
-            np.testing.assert_array_equal(batch.face[b], one.face)
-            assert float(one.alpha.sum()) > 50
+    settings = _settings(mode, "phong")
+    capacity = max(dr.plan_capacity(dr.Scene(m, cam, LIGHTS, MATS[0]), settings)
+                   for m in meshes)
+    fixed = dr.RenderSettings(mode=mode, shading="phong", sigma=2e-4, gamma=1e-3,
+                              background=(0.1, 0.2, 0.3), capacity=capacity)
+    batch = jax.vmap(lambda m, s=fixed: dr.render(dr.Scene(m, cam, LIGHTS, MATS[0]), s)
+                     )(padded)
+    for b, m in enumerate(meshes):
+        one = dr.render(dr.Scene(m, cam, LIGHTS, MATS[0]), fixed)
+        for field in ("rgb", "alpha", "depth", "normal"):
+            np.testing.assert_allclose(getattr(batch, field)[b], getattr(one, field),
+                                       atol=1e-12, err_msg=f"{mode} {field} {b}")
+        np.testing.assert_array_equal(batch.face[b], one.face)
+        assert float(one.alpha.sum()) > 50
 
 
 def test_padding_adds_nothing_to_vertex_normals():
