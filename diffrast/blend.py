@@ -32,7 +32,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from . import _vec as V
 from ._numerics import ramp, safe_divide, safe_normalize
-from ._scan import chunk_starts, chunked, skip_unused
+from ._scan import chunk_starts, chunked, scan, skip_unused
 from .coverage import SoftCoverage
 from .fragments import make_fragments
 from .raster import Slots, Triangles, pixel_centres
@@ -108,7 +108,7 @@ def soft_blend(tris: Triangles, slots: Slots, cand: Bool[Array, " C"], inside: B
     # branches (the skip branch as zero-filled chunk arrays, the other with copies). Measured,
     # standard scene: fwd+bwd 633 -> 600 ms, XLA compile 11.0 -> 9.9 s, 120 -> 99 MB.
     step = jax.checkpoint(skip_unused(jax.checkpoint(body), slots.used))
-    acc, _ = jax.lax.scan(step, acc0, (chunk_starts(slots, chunk), xs))
+    acc, _ = scan(step, acc0, (chunk_starts(slots, chunk), xs))
     w_bg = jnp.exp((soft.background_depth - zmax) / gamma)
     total = acc[:, 3] + w_bg
     rgb = (acc[:, :3] + w_bg[:, None] * background) / total[:, None]

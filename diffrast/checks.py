@@ -14,6 +14,12 @@ A check on a concrete value raises at once, in Python. A check on a traced value
   drivers trace their step programs with `"nan"` and stop a fit whose loss turns NaN
   (`stopped = "nan"`), saying so.
 
+Under `jax.shard_map` (default `check_vma=True`) `eqx.error_if` cannot guard a value that
+varies over the manual mesh axes (its callback branch returns a non-varying value, and the
+branches of its `cond` must agree), so there mode `"raise"` guards a non-varying copy of the
+failure flag's type and ties it to `out` (`_check_manual`); the error is the same host
+exception, reported through a `jax.errors.JaxRuntimeError`.
+
 `traced_checks(mode)` sets the mode while a program is *traced* (it is read at trace time, so
 a compiled program keeps the mode it was traced with: jit entry points that use it pass the
 mode as a static argument or set it inside their body).
@@ -29,6 +35,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, PyTree
+
+from ._manual import in_manual_mesh, vary_like
 
 MODES = ("raise", "nan")
 _MODE: contextvars.ContextVar[str] = contextvars.ContextVar("diffrast.traced_checks",
@@ -73,6 +81,8 @@ def check(out: PyTree, bad: Bool[ArrayLike, "..."], message: str) -> PyTree:
     `out`, unchanged where no check fails.
     """
     if _MODE.get() == "raise":
+        if in_manual_mesh():
+            return _check_manual(out, bad, message)
         return eqx.error_if(out, bad, message)
     failed = jnp.any(jnp.asarray(bad))
 
@@ -82,3 +92,24 @@ def check(out: PyTree, bad: Bool[ArrayLike, "..."], message: str) -> PyTree:
         return jnp.where(failed, jnp.asarray(jnp.nan, jnp.result_type(x)), x)
 
     return jax.tree.map(poison, out)
+
+
+class _CheckFailed(RuntimeError):
+    """Raised on the host by a failed check inside `shard_map` (mode `"raise"`)."""
+
+
+def _check_manual(out: PyTree, bad: Bool[ArrayLike, "..."], message: str) -> PyTree:
+    """Mode `"raise"` inside `shard_map`: `eqx.error_if`'s scheme (a `cond` whose failure
+    branch calls back to the host, which raises), with the callback's results cast to vary
+    like `out` so that the branches' types agree under `check_vma`."""
+    failed = eqx.internal.unvmap_any(jnp.asarray(bad))  # under vmap: the cond stays a cond
+    structs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(jnp.shape(a), jnp.result_type(a)),
+                           out)
+
+    def raises(_):
+        raise _CheckFailed(message)
+
+    def fail(o):
+        return vary_like(jax.pure_callback(raises, structs, failed, vmap_method="sequential"), o)
+
+    return jax.lax.cond(failed, fail, lambda o: o, out)

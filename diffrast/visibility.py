@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._scan import chunk_starts, chunked, skip_unused
+from ._scan import chunk_starts, chunked, scan, skip_unused
 from .coverage import SoftCoverage
 from .fragments import make_fragments
 from .raster import Slots, Triangles, covers, gather_corners, pixel_centres
@@ -52,7 +52,7 @@ def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
 
     zbuf0 = jnp.full((num_pixels,), jnp.inf, dtype)
     starts = chunk_starts(slots, chunk)
-    zbuf, keys = jax.lax.scan(skip_unused(pass_depth, slots.used), zbuf0, (starts, xs))
+    zbuf, keys = scan(skip_unused(pass_depth, slots.used), zbuf0, (starts, xs))
 
     num_faces = num_tris // 2
 
@@ -65,7 +65,7 @@ def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
         return win.at[pixel].min(order, mode="drop"), None
 
     win0 = jnp.full((num_pixels,), num_tris, jnp.int32)
-    order, _ = jax.lax.scan(skip_unused(pass_winner, slots.used), win0, (starts, (xs, keys)))
+    order, _ = scan(skip_unused(pass_winner, slots.used), win0, (starts, (xs, keys)))
     face, sub = jnp.divmod(order, 2)
     return jnp.where(order < num_tris, sub * num_faces + face, num_tris)
 
@@ -114,7 +114,6 @@ def soft_candidates(
         return zmax, (cand, inside)
 
     zmax0 = jnp.full((num_pixels,), soft.background_depth, dtype)
-    zmax, (cand, inside) = jax.lax.scan(skip_unused(body, slots.used),
-                                        jax.lax.stop_gradient(zmax0),
-                                        (chunk_starts(slots, chunk), xs))
+    zmax, (cand, inside) = scan(skip_unused(body, slots.used), jax.lax.stop_gradient(zmax0),
+                                (chunk_starts(slots, chunk), xs))
     return cand.reshape(-1), inside.reshape(-1), zmax
