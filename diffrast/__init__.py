@@ -73,6 +73,10 @@ from .shading import Material as Material
 from .shading import PointLight as PointLight
 from .shading import illuminate as illuminate
 from .shading import sample_texture as sample_texture
+from .sharding import batch_mesh as batch_mesh
+from .sharding import plan_batch_capacity as plan_batch_capacity
+from .sharding import shard_batch as shard_batch
+from .sharding import sharded_map as sharded_map
 
 __version__ = "0.1.0"
 
@@ -81,9 +85,12 @@ __all__ = [
     "Material",
     "MatrixStack", "Mesh", "Node", "NodeTransform", "OpenCVCamera", "OrthographicCamera",
     "PerspectiveCamera", "PointLight", "RenderOutput", "RenderSettings", "Scene",
-    "atomic_path", "bicycle", "clip_near", "cube", "default_object", "enable_compile_cache", "face_areas",
+    "atomic_path", "batch_mesh", "bicycle", "clip_near", "cube", "default_object",
+    "enable_compile_cache", "face_areas",
     "face_normals", "flatten", "icosphere", "illuminate", "interpolate", "interrupt",
-    "load_image", "load_image_levels", "load_mesh", "merge_meshes", "plan_capacity", "project",
-    "render", "sample_texture", "shade", "save_gif", "save_image", "save_mesh", "to_uint8", "torus",
+    "load_image", "load_image_levels", "load_mesh", "merge_meshes", "plan_batch_capacity",
+    "plan_capacity", "project",
+    "render", "sample_texture", "shade", "save_gif", "save_image", "save_mesh", "shard_batch",
+    "sharded_map", "to_uint8", "torus",
     "traced_checks", "transform_mesh", "transforms", "vertex_normals", "world_matrices",
 ]
