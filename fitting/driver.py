@@ -9,10 +9,12 @@ static settings) reuses the compiled code; σ/γ and the targets are array leave
 `init` is jitted too so that its output's static part (the Jacobian's jaxpr in the
 Gauss–Newton family) is the *same object* on every call, which keeps `step`'s cache warm.
 
-`run_batch(objective, solver, ys, ...)` runs `B` starts in one compiled step, one start
-after another (`jax.lax.map`; the multi-start of `fitting.fit`). Every step's `aux`
-describes the `y` the step started from, for every optimistix solver used here; the loop
-keeps the best `(y, loss)` seen.
+`run_batch(objective, solver, ys, ...)` runs `B` starts in one compiled step, spread over
+every visible device (`dr.batch_mesh()`, or the mesh set with `jax.set_mesh`; `jax.jit`
+partitions the starts, see `_map`) and, on each device, one start after another
+(`jax.lax.map`); the multi-start of `fitting.fit`.
+Every step's `aux` describes the `y` the step started from, for every optimistix solver
+used here; the loop keeps the best `(y, loss)` seen.
 
 Stopping: the solver's own Cauchy test (`terminate`), `max_steps`, `patience` steps without
 a relative improvement of `min_improvement` (improvements below 1e-10 of the first loss are
@@ -37,6 +39,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 
 import diffrast as dr
 
@@ -84,11 +88,20 @@ def _terminate(solver, fn, y, args, state):
 
 
 def _map(f, *xs):
-    """`f` over the leading axis of the array leaves of `xs`, one item after another
-    (`jax.lax.map`), like `eqx.filter_vmap(f)(*xs)`: non-array leaves pass through unbatched.
+    """`f` over the leading axis of the array leaves of `xs`, like `eqx.filter_vmap(f)(*xs)`
+    (non-array leaves pass through unbatched), one item after another (`jax.lax.map`: XLA:CPU
+    vectorises the renderer badly, a batched soft forward+backward is 2–4× slower per item;
+    benchmarks/RESULTS.md), the items spread over the devices of `dr.batch_mesh()` (or the
+    mesh set with `jax.set_mesh`).
 
-    Sequential on purpose: XLA:CPU vectorises the renderer badly (a batched soft
-    forward+backward is 2–4× slower per item than one after another; benchmarks/RESULTS.md).
+    On `D > 1` devices the batch is padded to a multiple of `D` (copies of the last item),
+    reshaped to `[D, B/D, ...]` with the leading axis placed on the devices
+    (`NamedSharding(mesh, P("batch"))`), and mapped as `vmap` over the devices of `lax.map`
+    over each device's items: `jax.jit` partitions the `vmap`ped axis, so each device runs
+    its `B/D` starts one after another. Not `jax.shard_map`: inside it, the optimistix
+    solvers' linear solves (lineax) compare structures that carry the manual mesh in their
+    sharding with ones that do not, and fail (the renderer alone works under shard_map,
+    `dr.sharded_map`). On one device it is `lax.map` alone, as before.
     """
     dynamic, static = eqx.partition(xs, eqx.is_array)
     out_static = []
@@ -98,13 +111,33 @@ def _map(f, *xs):
         out_static.append(o_static)
         return out_dynamic
 
-    out_dynamic = jax.lax.map(one, dynamic)
-    return eqx.combine(out_dynamic, out_static[0])
+    mesh = jax.sharding.get_abstract_mesh()
+    mesh = dr.batch_mesh() if mesh.empty else mesh
+    count = mesh.size
+    if count == 1:
+        return eqx.combine(jax.lax.map(one, dynamic), out_static[0] if out_static else None)
+    size = jax.tree_util.tree_leaves(dynamic)[0].shape[0]
+    pad = -size % count
+    placed = NamedSharding(mesh, P(mesh.axis_names[0]))
+
+    def split(x):
+        x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+        return jax.lax.with_sharding_constraint(x.reshape((count, -1) + x.shape[1:]), placed)
+
+    out = jax.vmap(lambda d: jax.lax.map(one, d))(jax.tree_util.tree_map(split, dynamic))
+    out = jax.tree_util.tree_map(
+        lambda y: jax.lax.with_sharding_constraint(y, placed).reshape((-1,) + y.shape[2:])[:size],
+        out)
+    return eqx.combine(out, out_static[0])
 
 
 @eqx.filter_jit
-def _batch_init(solver, fn, ys, args, f_struct, aux_struct):
-    return _map(lambda y: solver.init(fn, y, args, _OPTIONS, f_struct, aux_struct, _TAGS), ys)
+def _batch_init(solver, fn, ys, args):
+    def init(y):
+        # The output structures as seen inside the map (under vmap, as the steps see them).
+        f_struct, aux_struct = eqx.filter_eval_shape(fn, y, args)
+        return solver.init(fn, y, args, _OPTIONS, f_struct, aux_struct, _TAGS)
+    return _map(init, ys)
 
 
 @eqx.filter_jit
@@ -320,17 +353,17 @@ def final_jacobian(run: RunResult) -> tuple[np.ndarray, np.ndarray] | None:
 
 def run_batch(objective: Objective, solver, ys, *, max_steps: int = 20,
               progress: bool | None = None, desc: str = "multi-start") -> RunResult:
-    """Run `B` starts `ys` (`[B n]`) in one compiled step (`jax.lax.map`) for `max_steps`
-    steps (or until all have converged); returns the best point and loss of *each* start
-    (`y` `[B n]`, `loss` `[B]`) and the per-step losses (`[B]` arrays)."""
+    """Run `B` starts `ys` (`[B n]`) in one compiled step (over every visible device, see
+    the module docstring) for `max_steps` steps (or until all have
+    converged); returns the best point and loss of *each* start (`y` `[B n]`, `loss` `[B]`)
+    and the per-step losses (`[B]` arrays)."""
     fn = function_for(solver)
     start = time.perf_counter()
     ys = jnp.asarray(ys, objective.params.dtype)
     if ys.ndim != 2 or ys.shape[1] != objective.params.size:
         raise ValueError(f"run_batch(ys=...) must have shape (B, {objective.params.size}); got "
                          f"{ys.shape}")
-    f_struct, aux_struct = _structs(fn, ys[0], objective)
-    states = _batch_init(solver, fn, ys, objective, f_struct, aux_struct)
+    states = _batch_init(solver, fn, ys, objective)
     best_y = np.asarray(ys).copy()
     best_loss = np.full(ys.shape[0], np.inf)
     losses = []
