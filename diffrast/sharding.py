@@ -32,7 +32,7 @@ renders plan it outside with `plan_batch_capacity` and pass `RenderSettings(capa
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import equinox as eqx
 import jax
@@ -50,7 +50,7 @@ AXIS = "batch"
 INNER = ("map", "vmap")
 
 
-def batch_mesh(devices: Sequence[jax.Device] | None = None, axis_name: str = AXIS) -> Mesh:
+def batch_mesh(devices: Sequence | None = None, axis_name: str = AXIS) -> Mesh:
     """A 1-D device mesh for batches.
 
     **Arguments:**
@@ -133,7 +133,7 @@ def _batch_size(dynamic: PyTree, fn: str, what: str) -> int:
     return size
 
 
-def shard_batch(tree: PyTree, mesh: Mesh | None = None) -> PyTree:
+def shard_batch(tree: PyTree, mesh=None) -> PyTree:
     """Place the leading axis of every array leaf of `tree` across the devices of `mesh`.
 
     **Arguments:**
@@ -159,9 +159,12 @@ def shard_batch(tree: PyTree, mesh: Mesh | None = None) -> PyTree:
     return eqx.combine(jax.device_put(dynamic, sharding), static)
 
 
-def sharded_map(f: Callable, *xs: PyTree, mesh: Mesh | AbstractMesh | None = None,
-                inner: str | None = None, check_vma: bool = True) -> PyTree:
+def sharded_map(f, *xs: PyTree, mesh=None, inner: str | None = None,
+                check_vma=True) -> PyTree:
     """`f` over the leading axis of `xs`, the items spread over the devices of `mesh`.
+
+    (Arguments that are checked here carry no annotation, so that a wrong one gets the
+    message below rather than a type checker's.)
 
     Like `eqx.filter_vmap(f)(*xs)` (or a Python loop stacking `f(*item)`): array leaves of
     `xs` are batched along their leading axis, other leaves are passed to every call
@@ -225,7 +228,7 @@ def sharded_map(f: Callable, *xs: PyTree, mesh: Mesh | AbstractMesh | None = Non
     return eqx.combine(out, out_static[0])
 
 
-def plan_batch_capacity(scene_fn: Callable, *xs: PyTree, settings,
+def plan_batch_capacity(scene_fn, *xs: PyTree, settings,
                         margin: float | int = 1.25) -> int:
     """The fragment capacity for a batch of renders: `plan_capacity` of every item's scene,
     the largest (on the host; pass it as `RenderSettings(capacity=...)` to the batched
