@@ -19,7 +19,11 @@ built-in object's size; skipped when absent). Methods:
 * `lm-hard`: Levenberg–Marquardt on the hard renderer (shading gradients only);
 * `adam`: Adam (optax, learning rate 0.02), soft as `lm-anneal`, 300 steps;
 * `multistart`: `lm-anneal` from 8 starts (the initial rotation composed with the identity
-  and 7 rotations by 90°/180° about the axes), 6 steps each, the best continued.
+  and 7 rotations by 90°/180° about the axes), 6 steps each, the best continued. The 8
+  starts are one batch spread over every visible device (`fitting.fit(starts=...)`, the
+  sharded multi-start of `fitting.driver.run_batch`; on CPU
+  `XLA_FLAGS=--xla_force_host_platform_device_count=N` gives N host devices), one start
+  after another on each device; the JSON records the device count.
 
 Renders per fit: `lm-*` and `multistart` count one render per residual evaluation and one per
 Jacobian column (6) per step; Adam one render and one backward pass (about 3 renders) per
@@ -178,6 +182,13 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
     return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds
 
 
+def _devices() -> dict:
+    """The devices the multi-start batches are spread over (`jax.devices()`)."""
+    import jax
+
+    return {"count": jax.device_count(), "platform": jax.devices()[0].platform}
+
+
 def _write(path: pathlib.Path, text: str) -> None:
     import diffrast as dr
 
@@ -233,11 +244,12 @@ def _write_outputs(rows, args, levels, methods, meshes, seconds) -> list[str]:
                          + f" | {np.median([r['renders'] for r in sel]):.0f} |")
     header = (f"Pose success rates (trials per cell in parentheses, {args.size}², seeds from "
               f"{args.seed}; success = rotation < 1° and translation < 1 % of the diameter; "
-              f"{seconds:.0f} s)\n\n")
+              f"{seconds:.0f} s; multi-start over {_devices()['count']} device(s))\n\n")
     _write(out / "pose_success.md", header + "\n".join(table) + "\n")
     _write(out / "pose_success.json", json.dumps(
         {"trials": args.trials, "size": args.size, "seed": args.seed, "levels": levels,
-         "methods": methods, "meshes": meshes, "rows": rows, "seconds": seconds},
+         "methods": methods, "meshes": meshes, "rows": rows, "seconds": seconds,
+         "devices": _devices()},
         indent=2) + "\n")
     _plot(rows, levels, methods, meshes, out / "pose_success.png")
     return table
