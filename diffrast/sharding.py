@@ -20,10 +20,12 @@ or several, and on several hosts after `jax.distributed.initialize()` (docs/SCAL
 
 Under `check_vma=True` JAX type-checks what varies over the devices: a `jvp` tangent must
 vary like its primal, a scan's carry in like its carry out, `cond` branches alike. diffrast's
-renderer passes these checks (hard and soft, value, `grad`, `jvp`); code that does not (the
-optimistix solvers: their Gauss–Newton operator is built from `jax.eval_shape` structures
-that drop the type) runs with `sharded_map(..., check_vma=False)`, as `fitting`'s multi-start
-does: the result is the same, only the check is off.
+renderer passes these checks (hard and soft, value, `grad`, `jvp`). A function of one's own
+that does not can run with `sharded_map(..., check_vma=False)` (the same results, the check
+off). `fitting`'s multi-start does not use `shard_map` at all: inside it, lineax's linear
+solves (under optimistix's least-squares solvers) compare structures whose shardings differ
+and fail with either setting; it lets `jax.jit` partition the starts instead
+(`fitting.driver`).
 
 `render` plans its fragment capacity on the host only for concrete inputs; inside
 `vmap`/`shard_map` it uses a default and raises when a scene needs more. For a batch of

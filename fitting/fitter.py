@@ -16,10 +16,10 @@ Stages: `schedule=[(sigma, gamma, steps), ...]` anneals the soft renderer coarse
 (σ, γ are array leaves: no recompilation between stages); without a schedule one stage uses
 the objective's own σ, γ for `steps` steps. Multi-start: `starts` (`[B n]` initial `y`s, or
 an int `B` for random starts `y0 + spread·N(0, 1)` from `seed`) are run together (one
-compiled step, `jax.lax.map` over the starts) for `start_steps` steps, and the best one
-continues. The fragment capacity is grown (never shrunk) to what the schedule's largest σ
-needs at the start; an overflow during the fit re-plans it (with `margin`) where it happened
-and resumes.
+compiled step, the starts spread over every visible device and `jax.lax.map` over each
+device's starts; `driver.run_batch`) for `start_steps` steps, and the best one continues.
+The fragment capacity is grown (never shrunk) to what the schedule's largest σ needs at the
+start; an overflow during the fit re-plans it (with `margin`) where it happened and resumes.
 """
 
 from __future__ import annotations

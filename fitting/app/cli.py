@@ -18,7 +18,8 @@ scene's camera for all; only the scene's camera can be free). `--free` names (se
 `fitting.app.free`) become `fitting.Free` selections once; the fit is `fitting.fit`. `--mode
 auto` fits in soft mode when the pose or the camera is free (silhouettes need it), in the
 scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
-perturbations from `--seed`) together (`jax.lax.map`) and keeps the best.
+perturbations from `--seed`) together, spread over every visible device
+(`fitting.driver.run_batch`; one after another on each), and keeps the best.
 
 Stopping: at most `--steps`; the solver's Cauchy test with `--rtol`/`--atol` (`converged`);
 `--patience` steps without a relative improvement of `--min-improvement` (`plateau`).
