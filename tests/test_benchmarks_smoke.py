@@ -185,3 +185,20 @@ def test_soft_memory_scales_with_fragments_not_pixels_times_faces():
     assert ratio < pf_ratio / 2, (ratio, m_small, m_large)
     dense_pf_bytes = size * size * 81920 * 4
     assert m_large < dense_pf_bytes / 10, (m_large, dense_pf_bytes)
+
+
+@pytest.mark.slow
+def test_throughput_tiny_measurement_and_table():
+    """`benchmarks.throughput`: one tiny render batch measured in-process (one device, no
+    timing asserted) and the table built from two device counts' results."""
+    from benchmarks import throughput
+
+    row = throughput.measure_renders(3, 8, 1)
+    assert row["kind"] == "renders" and row["batch"] == 3 and len(row["times_s"]) == 1
+    assert row["per_s"] == pytest.approx(3 / row["min_s"]) and row["compile_s"] > 0
+    fits = dict(row, kind="fits", per_s=0.5, compile_s=2.0)
+    lines = throughput.table([{"devices": 1, "rows": [row, fits]},
+                              {"devices": 2, "rows": [dict(row, per_s=2 * row["per_s"])]}])
+    assert lines[0].startswith("| what | batch | 1 device: per s (compile s) | 2 devices:")
+    assert lines[2].startswith("| renders | 3 |") and lines[2].endswith("| 2.00× |")
+    assert lines[3].startswith("| fits | 3 | 0.5 (2.0) | – |")  # not measured on 2 devices
