@@ -16,9 +16,9 @@ A check on a concrete value raises at once, in Python. A check on a traced value
 
 Under `jax.shard_map` (default `check_vma=True`) `eqx.error_if` cannot guard a value that
 varies over the manual mesh axes (its callback branch returns a non-varying value, and the
-branches of its `cond` must agree), so there mode `"raise"` guards a non-varying copy of the
-failure flag's type and ties it to `out` (`_check_manual`); the error is the same host
-exception, reported through a `jax.errors.JaxRuntimeError`.
+branches of its `cond` must agree), so there mode `"raise"` uses the same scheme with the
+callback's results cast to vary like `out` (`_check_manual`); the message is the same,
+raised on the host and reported through a `jax.errors.JaxRuntimeError`.
 
 `traced_checks(mode)` sets the mode while a program is *traced* (it is read at trace time, so
 a compiled program keeps the mode it was traced with: jit entry points that use it pass the

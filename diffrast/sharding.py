@@ -19,7 +19,8 @@ or several, and on several hosts after `jax.distributed.initialize()` (docs/SCAL
 `jax.devices()` then lists every process's devices and the mesh spans them all.
 
 Under `check_vma=True` JAX type-checks what varies over the devices: a `jvp` tangent must
-vary like its primal, a scan's carry in like its carry out, `cond` branches alike. diffrast's
+vary like its primal (build it from the primal, `jnp.ones_like(x)`, not `jnp.ones(n)`), a
+scan's carry in like its carry out, `cond` branches alike. diffrast's
 renderer passes these checks (hard and soft, value, `grad`, `jvp`). A function of one's own
 that does not can run with `sharded_map(..., check_vma=False)` (the same results, the check
 off). `fitting`'s multi-start does not use `shard_map` at all: inside it, lineax's linear

@@ -115,7 +115,7 @@ def _map(f, *xs):
     mesh = dr.batch_mesh() if mesh.empty else mesh
     count = mesh.size
     if count == 1:
-        return eqx.combine(jax.lax.map(one, dynamic), out_static[0] if out_static else None)
+        return eqx.combine(jax.lax.map(one, dynamic), out_static[0])
     size = jax.tree_util.tree_leaves(dynamic)[0].shape[0]
     pad = -size % count
     placed = NamedSharding(mesh, P(mesh.axis_names[0]))
@@ -354,9 +354,9 @@ def final_jacobian(run: RunResult) -> tuple[np.ndarray, np.ndarray] | None:
 def run_batch(objective: Objective, solver, ys, *, max_steps: int = 20,
               progress: bool | None = None, desc: str = "multi-start") -> RunResult:
     """Run `B` starts `ys` (`[B n]`) in one compiled step (over every visible device, see
-    the module docstring) for `max_steps` steps (or until all have
-    converged); returns the best point and loss of *each* start (`y` `[B n]`, `loss` `[B]`)
-    and the per-step losses (`[B]` arrays)."""
+    the module docstring) for `max_steps` steps (or until all have converged); returns the
+    best point and loss of *each* start (`y` `[B n]`, `loss` `[B]`) and the per-step losses
+    (`[B]` arrays)."""
     fn = function_for(solver)
     start = time.perf_counter()
     ys = jnp.asarray(ys, objective.params.dtype)

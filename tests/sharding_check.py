@@ -12,7 +12,8 @@ is dominated by a handful of compilations.
   the image, the face ids and the gradient with respect to both pose parameters of a
   weighted image sum, computed (a) by `jax.jit(jax.vmap(f))` on inputs placed with
   `NamedSharding(mesh, P("batch"))` (`dr.shard_batch`), (b) by
-  `jax.jit(jax.shard_map(jax.vmap(f)))` with its default `check_vma=True`, (c) by
+  `jax.jit(jax.shard_map(jax.vmap(f)))` with its default `check_vma=True` (and a `jvp`
+  along (1, 1) the same way, against the gradient's sum), (c) by
   `dr.sharded_map(f)` on the first 6 items (padded to 8), `jax.lax.map` inside each device
   in hard mode and `jax.vmap` in soft mode.
 - `fit`: a multi-start fit (`fitting.fit_objective(starts=5)`, LM, hard mode, the light's
@@ -89,6 +90,12 @@ def renders(mode: str, out: str) -> None:
     spec = P("batch")
     keep("shard_map", jax.jit(jax.shard_map(jax.vmap(f), mesh=mesh, in_specs=spec,
                                             out_specs=spec))(xs))
+    # Forward mode under shard_map: the directional derivative along (1, 1) (the tangent
+    # built from the primal, so that it varies over the devices like the primal does).
+    jvp = jax.vmap(lambda x: jax.jvp(lambda x: loss(x)[0], (x,), (jnp.ones_like(x),))[1])
+    result["shard_map_jvp"] = np.asarray(jax.jit(jax.shard_map(
+        jvp, mesh=mesh, in_specs=spec, out_specs=spec))(xs))
+    result["ref_jvp"] = ref[1].sum(axis=1)
     inner = "map" if mode == "hard" else "vmap"
     keep("sharded_map", jax.jit(lambda x: dr.sharded_map(f, x, inner=inner))(xs[:6]))
     result["devices"] = np.asarray(jax.device_count())

@@ -50,6 +50,7 @@ def test_sharded_renders_equal_one_device(mode, tmp_path):
         for key in ("value", "rgb", "grad"):
             _close(r[f"{way}_{key}"], r[f"ref_{key}"][:n], f"{mode} {way} {key}")
         np.testing.assert_array_equal(r[f"{way}_face"], r["ref_face"][:n])
+    _close(r["shard_map_jvp"], r["ref_jvp"], f"{mode} shard_map jvp")  # forward mode
     assert np.count_nonzero(r["ref_grad"][:, 1]) == 8  # the gradients are not 0
     if mode == "hard":  # the poses differ: so do the face ids
         assert len({r["ref_face"][i].tobytes() for i in range(8)}) == 8
