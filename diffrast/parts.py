@@ -38,6 +38,18 @@ __all__ = ["face_parts", "is_stacked", "material_rows", "merge_parts", "pad_mesh
            "stack_materials", "world_normals", "world_points", "world_winding"]
 
 
+def _sequence_of(values, cls, where: str) -> list:
+    """`values` as a non-empty list of `cls` instances; errors name `where` and the index."""
+    values = list(values)
+    if not values:
+        raise ValueError(f"{where} needs at least one {cls.__name__}")
+    for i, v in enumerate(values):
+        if not isinstance(v, cls):
+            raise TypeError(f"{where}[{i}] must be a diffrast.{cls.__name__}; got "
+                            f"{type(v).__name__}")
+    return values
+
+
 # --------------------------------------------------------------------------- materials
 
 
@@ -51,13 +63,8 @@ def stack_materials(materials: Sequence[Material]) -> Material:
     **Returns:** the stacked `Material`, for `Scene(..., parts=...)` (or `vmap` over
     materials).
     """
-    materials = list(materials)
-    if not materials:
-        raise ValueError("stack_materials(materials=...) needs at least one Material")
+    materials = _sequence_of(materials, Material, "stack_materials(materials=...)")
     for i, m in enumerate(materials):
-        if not isinstance(m, Material):
-            raise TypeError(f"stack_materials(materials=...)[{i}] must be a diffrast.Material; "
-                            f"got {type(m).__name__}")
         if is_stacked(m):
             raise ValueError(f"stack_materials(materials=...)[{i}] is already stacked")
     models = sorted({m.specular for m in materials})
@@ -140,13 +147,7 @@ def merge_parts(meshes: Sequence[Mesh], name: str = "Scene.from_parts"
     or none (a part without them is coloured by its own material), uvs likewise with one
     shared texture; vertex normals are kept, and computed for the parts without them.
     """
-    meshes = list(meshes)
-    if not meshes:
-        raise ValueError(f"{name}(meshes=...) needs at least one mesh")
-    for i, m in enumerate(meshes):
-        if not isinstance(m, Mesh):
-            raise TypeError(f"{name}(meshes=...)[{i}] must be a diffrast.Mesh; got "
-                            f"{type(m).__name__}")
+    meshes = _sequence_of(meshes, Mesh, f"{name}(meshes=...)")
     for field in ("colors", "uvs"):
         have = [getattr(m, field) is not None for m in meshes]
         if any(have) and not all(have):
@@ -190,13 +191,7 @@ def pad_meshes(meshes: Sequence[Mesh], num_vertices: int | None = None,
     `(0, 0, 0)`, which render nothing (see the module docstring). Index it with
     `jax.tree_util.tree_map(lambda x: x[b], padded)` or map over it with `vmap`.
     """
-    meshes = list(meshes)
-    if not meshes:
-        raise ValueError("pad_meshes(meshes=...) needs at least one mesh")
-    for i, m in enumerate(meshes):
-        if not isinstance(m, Mesh):
-            raise TypeError(f"pad_meshes(meshes=...)[{i}] must be a diffrast.Mesh; got "
-                            f"{type(m).__name__}")
+    meshes = _sequence_of(meshes, Mesh, "pad_meshes(meshes=...)")
     n_v = max(m.num_vertices for m in meshes)
     n_f = max(m.num_faces for m in meshes)
     for arg, given, need in (("num_vertices", num_vertices, n_v), ("num_faces", num_faces, n_f)):

@@ -116,8 +116,9 @@ class Scene(eqx.Module):
         **Returns:** a `Scene` with `parts` set; its `model` `[K 4 4]` and stacked
         `material` are leaves like a one-part scene's (differentiable, fittable).
         """
+        meshes = list(meshes)
         mesh, parts = merge_parts(meshes)
-        k = len(list(meshes))
+        k = len(meshes)
         if isinstance(materials, Material):
             materials = [materials] * k
         materials = list(materials)
