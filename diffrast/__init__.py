@@ -17,6 +17,7 @@ The data flow, one module per stage (read them in this order):
                  (or deferred: G-buffer once, light often)  deferred.py
     image        RenderOutput (rgb, alpha, depth, normal)  render.py
     (checks      traced values: raise, or NaN when cached  checks.py)
+    (batches     over devices: shard_map, NamedSharding    sharding.py, docs/SCALING.md)
     loss, solver                                           the `fitting` package (above this one)
 
 Conventions (docs/DESIGN.md): right-handed world, column vectors, camera looks down −z, NDC in
