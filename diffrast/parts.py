@@ -31,7 +31,7 @@ from jaxtyping import Array, Float, Int
 
 from . import transforms as tf
 from ._args import is_traced
-from .mesh import Mesh
+from .mesh import Mesh, merge_meshes
 from .shading import Material
 
 __all__ = ["face_parts", "is_stacked", "material_rows", "merge_parts", "pad_meshes",
@@ -143,7 +143,7 @@ def merge_parts(meshes: Sequence[Mesh], name: str = "Scene.from_parts"
                 ) -> tuple[Mesh, Int[Array, " V"]]:
     """Concatenate part meshes for a multi-part scene: `(mesh, parts)`.
 
-    Unlike `merge_meshes`, nothing is dropped silently: vertex colours must be on every part
+    `merge_meshes`, after checks that it drops nothing: vertex colours must be on every part
     or none (a part without them is coloured by its own material), uvs likewise with one
     shared texture; vertex normals are kept, and computed for the parts without them.
     """
@@ -160,16 +160,7 @@ def merge_parts(meshes: Sequence[Mesh], name: str = "Scene.from_parts"
                          f"holds one texture (atlas them into one image)")
     if any(m.normals is not None for m in meshes):
         meshes = [m if m.normals is not None else m.with_vertex_normals() for m in meshes]
-    offsets = np.cumsum([0] + [m.num_vertices for m in meshes[:-1]])
-
-    def cat(field):
-        values = [getattr(m, field) for m in meshes]
-        return None if values[0] is None else jnp.concatenate(values, axis=0)
-
-    mesh = Mesh(vertices=cat("vertices"),
-                faces=jnp.concatenate([m.faces + int(o) for m, o in zip(meshes, offsets)]),
-                normals=cat("normals"), colors=cat("colors"), uvs=cat("uvs"),
-                texture=meshes[0].texture if meshes[0].uvs is not None else None)
+    mesh = merge_meshes(meshes)  # checked above: nothing of it is dropped
     parts = jnp.asarray(np.repeat(np.arange(len(meshes), dtype=np.int32),
                                   [m.num_vertices for m in meshes]))
     return mesh, parts
