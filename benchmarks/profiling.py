@@ -155,8 +155,8 @@ def profile_stages(faces: int, size: int, mode: str, sigma: float | None, repeat
         if settings.mode == "hard":
             return hard_blend(tris, vis, surface, scene.material, scene.lights, W, H,
                               background)[:2]
-        cand, inside, zmax = vis
-        return soft_blend(tris, slots, cand, inside, zmax, surface, scene.material,
+        cands, inside, zmax = vis
+        return soft_blend(tris, slots, cands, inside, zmax, surface, scene.material,
                           scene.lights, soft=soft_coverage(scene, settings), chunk=chunk,
                           background=background)[:2]
 

@@ -300,9 +300,9 @@ def _render_stages(scene: Scene, settings: RenderSettings, capacity: int,
                                                      scene.lights, width, height, background)
     else:
         soft = soft_coverage(scene, settings)
-        cand, inside, zmax = soft_candidates(tris, slots, surface, soft, chunk)
+        cands, inside, zmax = soft_candidates(tris, slots, surface, soft, chunk)
         rgb, alpha, depth, normal = soft_blend(
-            tris, slots, cand, inside, zmax, surface, scene.material, scene.lights,
+            tris, slots, cands, inside, zmax, surface, scene.material, scene.lights,
             soft=soft, chunk=chunk, background=background)
         face = jnp.full((width * height,), -1, jnp.int32)
     if settings.on_overflow == "error":  # eqx.error_if, or NaN in traced_checks("nan")

@@ -14,6 +14,7 @@ recomputed for the winners / candidates in `diffrast.fragments`.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
@@ -76,8 +77,8 @@ def soft_candidates(
     surface: Surface,
     soft: SoftCoverage,
     chunk: int,
-) -> tuple[Bool[Array, " C"], Bool[Array, " C"], Float[Array, " P"]]:
-    """Pairs within the soft cut-off, their inside flags, and each pixel's softmax shift.
+) -> tuple[Packed, Bool[Array, " C"], Float[Array, " P"]]:
+    """The pairs within the soft cut-off, packed to the front, and each pixel's softmax shift.
 
     **Arguments:**
 
@@ -89,8 +90,12 @@ def soft_candidates(
 
     **Returns:**
 
-    `(cand[C], inside[C], zmax[P])`: whether each slot is a candidate (centre inside or within
-    the cut-off radius, depth in the view volume), whether its centre is inside, and per pixel
+    `(cands, inside[C], zmax[P])`. `cands` (`Packed`) lists the candidate slots (centre
+    inside or within the cut-off radius, depth in the view volume) in slot order, packed to
+    the front, so the blend pass, which skips chunks past `cands.count`, shades candidates
+    only (a bounding box's corners lie outside the cut-off: at σ = 1e-4, 256², a quarter of
+    the slots; at 1e-5, a third). `inside[C]` (slot order) says whether a slot's pixel centre
+    is inside its triangle; `zmax` is per pixel
     `max(background_depth, max z_norm)` with `z_norm = soft.normalised_depth(depth)`. No
     gradient flows through any of them.
     """
@@ -116,4 +121,40 @@ def soft_candidates(
     zmax0 = jnp.full((num_pixels,), soft.background_depth, dtype)
     zmax, (cand, inside) = scan(skip_unused(body, slots.used), jax.lax.stop_gradient(zmax0),
                                 (chunk_starts(slots, chunk), xs))
-    return cand.reshape(-1), inside.reshape(-1), zmax
+    return pack(cand.reshape(-1)), inside.reshape(-1), zmax
+
+
+class Packed(eqx.Module):
+    """Which slots are kept, packed to the front in slot order: `index[k]` is the slot of the
+    `k`-th kept one for `k < count` (0 past it, a valid index whose result is masked).
+
+    **Fields:** `index` `[C]` int; `count` `[]` int.
+    """
+
+    index: Int[Array, " C"]
+    count: Int[Array, ""]
+
+    def valid(self, start: Int[Array, ""], size: int) -> Bool[Array, " N"]:
+        """Whether entries `start … start + size − 1` hold a kept slot."""
+        return start + jnp.arange(size, dtype=jnp.int32) < self.count
+
+
+def pack(keep: Bool[Array, " C"]) -> Packed:
+    """The indices of the slots with `keep` set, in order, to the front (a stable partition:
+    a prefix sum and one scatter, `O(C)`; the others follow in order)."""
+    capacity = keep.shape[0]
+    kept = prefix_count(keep)
+    count = kept[-1]
+    slot = jnp.arange(capacity, dtype=jnp.int32)
+    # A permutation (kept slots to 0 … count − 1, the others after them), so the scatter may
+    # promise unique in-bounds indices: 3× faster on XLA:CPU than dropping the others.
+    dest = jnp.where(keep, kept - 1, count + slot - kept)
+    index = jnp.zeros((capacity,), jnp.int32).at[dest].set(
+        slot, unique_indices=True, mode="promise_in_bounds")
+    return Packed(index=index, count=count)
+
+
+def prefix_count(flags: Bool[Array, " N"]) -> Int[Array, " N"]:
+    """`cumsum(flags)` as int32, by a parallel prefix (`lax.associative_scan`): exact, and on
+    XLA:CPU 6× faster than `jnp.cumsum` for a million flags (2.7 against 16 ms)."""
+    return jax.lax.associative_scan(jnp.add, flags.astype(jnp.int32))

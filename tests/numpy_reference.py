@@ -2,8 +2,9 @@
 
 Matrices with diffrast.transforms' conventions (`look_at_np`, `perspective_np`, `ortho_np`),
 the illumination model in float64 (`illuminate_np`), the light/material parsing and input
-validation shared with the OpenGL renderer, and `raycast_reference`: a brute-force ray caster
-(float64) that shares nothing with diffrast's code. Importers use `gl_reference`, which
+validation shared with the OpenGL renderer, `raycast_reference`: a brute-force ray caster
+(float64) that shares nothing with diffrast's code, and `soft_reference`: SoftRas'
+aggregation by a loop over pixels and every face (float64). Importers use `gl_reference`, which
 re-exports everything public here.
 """
 
@@ -20,6 +21,7 @@ __all__ = [
     "ortho_np",
     "perspective_np",
     "raycast_reference",
+    "soft_reference",
     "to_image8",
 ]
 
@@ -308,3 +310,118 @@ def raycast_reference(*, vertices, faces, normals=None, colors=None, model=None,
                 mask=hit.reshape(height, width),
                 depth=depth.reshape(height, width).astype(np.float32),
                 face_id=face_id.reshape(height, width).astype(np.int32))
+
+
+# --------------------------------------------------------------------------------------
+# SoftRas by brute force: every pixel against every face (the soft renderer's reference)
+# --------------------------------------------------------------------------------------
+
+
+def _segment_dist2_np(p, a, b):
+    e = b - a
+    t = np.clip(np.dot(p - a, e) / max(np.dot(e, e), 1e-300), 0.0, 1.0)
+    q = a + t * e - p
+    return float(np.dot(q, q))
+
+
+def soft_reference(*, vertices, faces, normals=None, colors=None, model=None, view, projection,
+                   near, far, width, height, lights, material, shading="phong", sigma, gamma,
+                   eps=1e-4, background=(0.0, 0.0, 0.0), background_depth=1e-3):
+    """SoftRas' soft z-buffer (Liu et al. 2019) over every (pixel, face) pair, float64.
+
+    Back faces (clockwise in the window) are culled; every face must lie inside the view
+    volume (no clipping here). Per pair: `d` the distance in pixels from the pixel centre
+    (`(col + 0.5, H − row − 0.5)` in the window) to the projected triangle, signed `+` inside;
+    `D = sigmoid(±d²·(2/min(W, H))²/σ)`, kept as `D' = (D − eps)/(1 − eps)` where `D ≥ eps`;
+    screen barycentrics clamped onto the triangle and renormalised for pixels outside,
+    then perspective-corrected; `z = (far − depth)/(far − near)`; the colour is the
+    illumination model at the interpolated point (`shading`: flat at the face centroid with
+    the face normal, Gouraud interpolating vertex colours, Phong per pair). Per pixel:
+    `w_j = D'_j·exp((z_j − z_max)/γ)`, `w_b = exp((ε − z_max)/γ)`,
+    `rgb = (Σ w_j c_j + w_b·bg)/(Σ w_j + w_b)`, `alpha = 1 − Π (1 − D'_j)`, `depth` and
+    `normal` the `w`-weighted means (normal normalised; 0 where no pair).
+
+    Returns `(rgb [H W 3], alpha [H W], depth [H W], normal [H W 3])`.
+    """
+    v, f, nrm, col, model, view, normal_matrix, eye = _prepare(
+        vertices, faces, normals, colors, model, view, material, shading, projection)
+    proj = np.asarray(projection, np.float64).reshape(4, 4)
+    width, height = int(width), int(height)
+    near, far = float(near), float(far)
+    bg = np.asarray(background, np.float64).reshape(3)
+    wv = v @ model[:3, :3].T + model[:3, 3]  # world vertices
+    clip = np.c_[wv, np.ones(len(wv))] @ (proj @ view).T
+    if np.any(clip[:, 3] <= 0) or np.any(np.abs(clip[:, :3]) > clip[:, 3:4]):
+        raise ValueError("soft_reference: every vertex must lie inside the view volume")
+    ndc = clip[:, :3] / clip[:, 3:4]
+    win = np.stack([(ndc[:, 0] + 1) * width / 2, (ndc[:, 1] + 1) * height / 2], -1)
+    depth_v = -(np.c_[wv, np.ones(len(wv))] @ view.T)[:, 2]  # eye-space depth
+    n_world = _normalize(nrm @ normal_matrix.T) if shading != "flat" else None
+    if shading == "gouraud":
+        c_vert = illuminate_np(wv, n_world, eye, col, material, lights)
+    scale = (2.0 / min(width, height)) ** 2
+    rgb = np.zeros((height, width, 3))
+    alpha = np.zeros((height, width))
+    depth = np.zeros((height, width))
+    normal = np.zeros((height, width, 3))
+    for row in range(height):
+        for c in range(width):
+            p = np.array([c + 0.5, height - row - 0.5])
+            pairs = []  # (D', log(1 − D'), z, colour, depth, normal)
+            for face in f:
+                a, b, cc = win[face]
+                area2 = (b[0] - a[0]) * (cc[1] - a[1]) - (b[1] - a[1]) * (cc[0] - a[0])
+                if area2 <= 0:
+                    continue  # clockwise: a back face
+                e = [((cc[0] - b[0]) * (p[1] - b[1]) - (cc[1] - b[1]) * (p[0] - b[0])),
+                     ((a[0] - cc[0]) * (p[1] - cc[1]) - (a[1] - cc[1]) * (p[0] - cc[0])),
+                     ((b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]))]
+                lam = np.array(e) / area2
+                inside = bool(np.all(lam >= 0))
+                d2 = min(_segment_dist2_np(p, a, b), _segment_dist2_np(p, b, cc),
+                         _segment_dist2_np(p, cc, a))
+                arg = (d2 if inside else -d2) * scale / sigma
+                cov = (1.0 / (1.0 + np.exp(-arg)) if arg >= 0
+                       else np.exp(arg) / (1.0 + np.exp(arg)))  # sigmoid, no overflow
+                if cov < eps:
+                    continue
+                if not inside:
+                    lam = np.maximum(lam, 0.0)
+                    lam = lam / lam.sum()
+                q = lam / clip[face, 3]
+                bary = q / q.sum()
+                z_ndc = float(lam @ ndc[face, 2])
+                if not -1 <= z_ndc <= 1:
+                    continue
+                d = float(bary @ depth_v[face])
+                point = bary @ wv[face]
+                if shading == "flat":
+                    fw = wv[face]
+                    n = np.cross(fw[1] - fw[0], fw[2] - fw[1])
+                    colour = illuminate_np(fw.mean(0), n, eye, col[face].mean(0), material,
+                                           lights)[0]
+                    n = _normalize(n)
+                elif shading == "gouraud":
+                    colour = bary @ c_vert[face]
+                    n = _normalize(bary @ n_world[face])
+                else:
+                    n = bary @ n_world[face]
+                    colour = illuminate_np(point, n, eye, bary @ col[face], material, lights)[0]
+                    n = _normalize(n)
+                pairs.append(((cov - eps) / (1 - eps), np.log1p(-cov) - np.log1p(-eps),
+                              (far - d) / (far - near), colour, d, n))
+            zmax = max([background_depth] + [z for _, _, z, _, _, _ in pairs])
+            w_b = np.exp((background_depth - zmax) / gamma)
+            num, den = w_b * bg, w_b
+            dsum, nsum, log_unc = 0.0, np.zeros(3), 0.0
+            for cov, lu, z, colour, d, n in pairs:
+                w = cov * np.exp((z - zmax) / gamma)
+                num, den = num + w * colour, den + w
+                dsum, nsum, log_unc = dsum + w * d, nsum + w * n, log_unc + lu
+            rgb[row, c] = num / den
+            alpha[row, c] = -np.expm1(log_unc)
+            wsum = den - w_b
+            depth[row, c] = dsum / wsum if wsum > 0 else 0.0
+            nn = np.linalg.norm(nsum)
+            normal[row, c] = nsum / nn if nn > 0 else 0.0
+    return rgb, alpha, depth, normal
