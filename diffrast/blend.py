@@ -30,59 +30,32 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from . import _vec as V
 from ._numerics import ramp, safe_divide, safe_normalize
 from ._scan import chunk_starts, chunked, scan, skip_unused
 from .coverage import SoftCoverage
 from .fragments import make_fragments
 from .raster import Slots, Triangles, pixel_centres
 from .surface import Surface, shade
-from .visibility import Packed, pack, prefix_count
-
-
-# Shading runs on the covered pixels only, packed to the front (`visibility.pack`), in this many
-# chunks; chunks past the covered count are skipped (at most one is partly empty).
-HARD_CHUNKS = 16
+from .visibility import Packed
 
 
 def hard_blend(tris: Triangles, winner: Int[Array, " P"], surface: Surface, material, lights,
                width: int, height: int, background: Float[Array, "3"]):
-    """Colour, coverage, depth, normal and face index of the z-buffer winners.
-
-    Only covered pixels are shaded: their indices are packed to the front and shaded in
-    `HARD_CHUNKS` chunks, skipping the chunks past their count (a scene covering half the
-    image costs about half of its shading, forward and backward).
-    """
+    """Colour, coverage, depth, normal and face index of the z-buffer winners."""
     num_tris = tris.valid.shape[0]
-    num_pixels = width * height
-    dtype = tris.area2.dtype
     covered = winner < num_tris
-    chunk = -(-num_pixels // HARD_CHUNKS)
-    padded = chunk * HARD_CHUNKS
-    cover = jnp.zeros((padded,), bool).at[:num_pixels].set(covered)
-    packed = pack(cover)
-    starts = jnp.arange(0, padded, chunk, dtype=jnp.int32)
-
-    def body(carry, x):
-        start, pixel = x
-        ok = packed.valid(start, chunk)
-        tri = jnp.minimum(winner.at[pixel].get(mode="fill", fill_value=num_tris), num_tris - 1)
-        rows, cols = jnp.divmod(pixel, width)
-        px, py = pixel_centres(rows, cols, height, dtype)
-        frags = make_fragments(tris, tri, px, py, ok, clamp_outside=False)
-        rgb, normal, depth = shade(surface, frags, material, lights)
-        return carry, jnp.stack([*rgb, *normal, depth], axis=-1)
-
-    _, shaded = scan(skip_unused(body, packed.count), jnp.zeros((), dtype),
-                     (starts, (starts, chunked(packed.index, chunk))))
-    position = prefix_count(covered) - 1  # where each covered pixel went
-    shaded = shaded.reshape(padded, 7)[jnp.where(covered, position, 0)]
-    # Mask per channel, then stack (a select after the stack fuses the gather and the masks
+    tri = jnp.minimum(winner, num_tris - 1)
+    rows, cols = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
+    px, py = pixel_centres(rows, cols, height, tris.area2.dtype)
+    frags = make_fragments(tris, tri, px, py, covered, clamp_outside=False)
+    rgb, normal, depth = shade(surface, frags, material, lights)
+    # Mask per channel, then stack (a select after the stack fuses the whole shading graph
     # into one slow loop under vmap).
-    rgb = jnp.stack([jnp.where(covered, shaded[:, c], background[c]) for c in range(3)], -1)
-    normal = jnp.stack([jnp.where(covered, shaded[:, 3 + c], 0) for c in range(3)], -1)
-    depth = jnp.where(covered, shaded[:, 6], 0)
-    num_faces = num_tris // 2
-    face = jnp.where(covered, jnp.where(winner >= num_faces, winner - num_faces, winner), -1)
+    rgb = V.stack(V.where(covered, rgb, V.const(background)))
+    normal = V.stack(V.where(covered, normal, (0.0, 0.0, 0.0)))
+    depth = jnp.where(covered, depth, 0)
+    face = jnp.where(covered, frags.face, -1)
     alpha = covered.astype(rgb.dtype)
     return rgb, alpha, depth, normal, face
 
@@ -125,7 +98,7 @@ def soft_blend(tris: Triangles, slots: Slots, cands: Packed, inside: Bool[Array,
         expo = jnp.where(ok, -ramp(-(zn - shift) / gamma, -30.0), 0)
         wgt = jnp.where(ok, coverage * jnp.exp(expo), 0)
         log_uncovered = jnp.where(ok, log_uncovered, 0)
-        # jnp.stack, not _vec.stack: here XLA keeps the stack separate and it is faster.
+        # jnp.stack, not V.stack: here XLA keeps the stack separate and it is faster.
         rows = jnp.stack([wgt * rgb[0], wgt * rgb[1], wgt * rgb[2], wgt, wgt * depth,
                           wgt * normal[0], wgt * normal[1], wgt * normal[2], log_uncovered],
                          axis=-1)

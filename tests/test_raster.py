@@ -208,3 +208,21 @@ def test_near_plane_crossing_matches_ray_casting():
     got = np.asarray(out.alpha) > 0
     assert ref.sum() > 50
     assert (got != ref).sum() <= 2, f"{(got != ref).sum()} pixels differ"
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.3, 1.0])
+def test_pack_is_a_stable_partition(fraction):
+    """`visibility.pack`: the kept slots' indices in order at the front (what the soft and
+    hard blends shade), the others after them, a permutation of every slot; `prefix_count`
+    equals numpy's cumsum."""
+    from diffrast.visibility import pack, prefix_count
+
+    keep = np.random.default_rng(3).uniform(size=5000) < fraction
+    packed = pack(jnp.asarray(keep))
+    index = np.asarray(packed.index)
+    assert int(packed.count) == keep.sum()
+    np.testing.assert_array_equal(index[:keep.sum()], np.flatnonzero(keep))
+    np.testing.assert_array_equal(index[keep.sum():], np.flatnonzero(~keep))
+    np.testing.assert_array_equal(np.asarray(prefix_count(jnp.asarray(keep))), np.cumsum(keep))
+    np.testing.assert_array_equal(np.asarray(packed.valid(jnp.int32(4990), 20)),
+                                  4990 + np.arange(20) < keep.sum())
