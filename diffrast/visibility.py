@@ -4,8 +4,9 @@
   triangle (depth test on NDC z with GL_LESS; ties keep the smaller triangle index, i.e. the
   face drawn first).
 * `soft_candidates` — for the soft z-buffer: every (pixel, triangle) pair whose pixel centre
-  lies inside the triangle or within the cut-off radius of it, plus each pixel's maximum
-  normalised inverse depth (the softmax shift, exact because it cancels).
+  lies inside the triangle or within the cut-off radius of it, packed to the front of the
+  slot array (`pack`) so the blend shades only those, plus each pixel's maximum normalised
+  inverse depth (the softmax shift, exact because it cancels).
 
 Both scan over fixed-size chunks of slots so temporaries stay `O(chunk)`; the per-pixel
 outputs are `O(P)`. No gradient flows through anything here: differentiable quantities are
