@@ -127,7 +127,8 @@ def soft_candidates(
 
 class Packed(eqx.Module):
     """Which slots are kept, packed to the front in slot order: `index[k]` is the slot of the
-    `k`-th kept one for `k < count` (0 past it, a valid index whose result is masked).
+    `k`-th kept one for `k < count`; past `count` the other slots follow in order (valid
+    indices, whose results the user masks with `valid`).
 
     **Fields:** `index` `[C]` int; `count` `[]` int.
     """
