@@ -36,6 +36,21 @@ def params_for(spec: sf.SceneSpec, free: str, *, dtype=None, cameras=None):
     return ft.Params.create(scene, frees, cameras=cameras), settings, scene
 
 
+def dr_lights(lights) -> tuple:
+    """diffrast lights from the numpy/OpenGL references' light dicts (`numpy_reference`)."""
+    out = []
+    for light in lights:
+        if light["type"] == "ambient":
+            out.append(dr.AmbientLight(light["color"], light["intensity"]))
+        elif light["type"] == "point":
+            out.append(dr.PointLight(light["position"], light["color"], light["intensity"],
+                                     light.get("attenuation", (1.0, 0.0, 0.0))))
+        else:
+            out.append(dr.DirectionalLight(light["direction"], light["color"],
+                                           light["intensity"]))
+    return tuple(out)
+
+
 @functools.lru_cache(maxsize=None)
 def light_problem(size: int = 32):
     """`(params, objective)`: the built-in scene in hard mode, JAX's default float (float64 in

@@ -212,8 +212,8 @@ def test_near_plane_crossing_matches_ray_casting():
 
 @pytest.mark.parametrize("fraction", [0.0, 0.3, 1.0])
 def test_pack_is_a_stable_partition(fraction):
-    """`visibility.pack`: the kept slots' indices in order at the front (what the soft and
-    hard blends shade), the others after them, a permutation of every slot; `prefix_count`
+    """`visibility.pack`: the kept slots' indices in order at the front (what the soft
+    blend shades), the others after them, a permutation of every slot; `prefix_count`
     equals numpy's cumsum."""
     from diffrast.visibility import pack, prefix_count
 

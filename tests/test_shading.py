@@ -7,6 +7,7 @@ import pytest
 from jax.test_util import check_grads
 
 import diffrast as dr
+from helpers import dr_lights
 
 
 def _unit(v):
@@ -58,20 +59,6 @@ LIGHTS = [
 ]
 
 
-def _dr_lights(lights):
-    out = []
-    for light in lights:
-        if light["type"] == "ambient":
-            out.append(dr.AmbientLight(light["color"], light["intensity"]))
-        elif light["type"] == "point":
-            out.append(dr.PointLight(light["position"], light["color"], light["intensity"],
-                                     light.get("attenuation", (1.0, 0.0, 0.0))))
-        else:
-            out.append(dr.DirectionalLight(light["direction"], light["color"],
-                                           light["intensity"]))
-    return tuple(out)
-
-
 @pytest.mark.parametrize("specular", ["blinn", "phong"])
 def test_matches_numpy_formula(specular):
     rng = np.random.default_rng(0)
@@ -83,7 +70,7 @@ def test_matches_numpy_formula(specular):
            "specular": specular}
     ref = numpy_illuminate(P, N, eye, C, mat, LIGHTS)
     got = dr.illuminate(jnp.asarray(P), jnp.asarray(N), jnp.asarray(eye), jnp.asarray(C),
-                        dr.Material(**mat), _dr_lights(LIGHTS))
+                        dr.Material(**mat), dr_lights(LIGHTS))
     np.testing.assert_allclose(got, ref, atol=1e-12)
 
 
@@ -101,15 +88,15 @@ def test_viewer_at_infinity_matches_numpy(specular):
            "specular": specular}
     viewer = np.append(d, 0.0)
     got = dr.illuminate(jnp.asarray(P), jnp.asarray(N), jnp.asarray(viewer), jnp.asarray(C),
-                        dr.Material(**mat), _dr_lights(LIGHTS))
+                        dr.Material(**mat), dr_lights(LIGHTS))
     np.testing.assert_allclose(got, illuminate_np(P, N, viewer, C, mat, LIGHTS), atol=1e-12)
     far = dr.illuminate(jnp.asarray(P), jnp.asarray(N), jnp.asarray(1e9 * d), jnp.asarray(C),
-                        dr.Material(**mat), _dr_lights(LIGHTS))
+                        dr.Material(**mat), dr_lights(LIGHTS))
     np.testing.assert_allclose(got, far, atol=1e-7)
     assert float(jnp.max(jnp.abs(got - numpy_illuminate(P, N, 3 * d, C, mat, LIGHTS)))) > 1e-3
     with pytest.raises((TypeError, ValueError), match="eye"):  # jaxtyping, or as_viewer
         dr.illuminate(jnp.asarray(P), jnp.asarray(N), jnp.ones(2), jnp.asarray(C),
-                      dr.Material(**mat), _dr_lights(LIGHTS))
+                      dr.Material(**mat), dr_lights(LIGHTS))
 
 
 def test_orthographic_highlight_does_not_move_with_the_eye():

@@ -13,10 +13,20 @@ import pytest
 
 import diffrast as dr
 from diffrast import transforms as tf
+from helpers import dr_lights
 from numpy_reference import soft_reference
 
 W, H = 26, 20
 SIGMA, GAMMA = 4e-3, 3e-2
+
+
+LIGHTS = [{"type": "ambient", "color": (1.0, 1.0, 1.0), "intensity": 0.3},
+          {"type": "point", "position": (1.5, 2.0, 2.5), "color": (1.0, 1.0, 1.0),
+           "intensity": 0.9, "attenuation": (1.0, 0.05, 0.01)},
+          {"type": "directional", "direction": (-0.3, 0.5, 0.8), "color": (1.0, 1.0, 1.0),
+           "intensity": 0.4}]
+MATERIAL = {"color": (0.7, 0.7, 0.7), "ka": 0.3, "kd": 0.6, "ks": 0.5, "shininess": 12.0,
+            "specular": "phong"}
 
 
 def _scene():
@@ -33,30 +43,9 @@ def _scene():
                    colors=jnp.asarray(colors))
     cam = dr.Camera.look_at(jnp.array([0.4, 0.3, 3.2]), jnp.array([0.1, 0.0, 0.0]),
                             fov_y=40.0, near=0.5, far=10.0, width=W, height=H)
-    lights = (dr.AmbientLight(intensity=0.3),
-              dr.PointLight(position=jnp.array([1.5, 2.0, 2.5]), intensity=0.9,
-                            attenuation=jnp.array([1.0, 0.05, 0.01])),
-              dr.DirectionalLight(direction=jnp.array([-0.3, 0.5, 0.8]), intensity=0.4))
-    material = dr.Material(color=(0.7, 0.7, 0.7), ka=0.3, kd=0.6, ks=0.5, shininess=12.0,
-                           specular="phong")
     model = tf.translate(jnp.array([0.05, -0.1, 0.0])) @ tf.rotation_from_rotvec(
         jnp.array([0.2, -0.4, 0.1]))
-    return dr.Scene(mesh, cam, lights, material, model)
-
-
-def _lights_np(scene):
-    out = []
-    for light in scene.lights:
-        kind = type(light).__name__.replace("Light", "").lower()
-        d = {"type": kind, "color": np.asarray(light.color),
-             "intensity": np.asarray(light.intensity)}
-        if kind == "point":
-            d.update(position=np.asarray(light.position),
-                     attenuation=np.asarray(light.attenuation))
-        if kind == "directional":
-            d.update(direction=np.asarray(light.direction))
-        out.append(d)
-    return out
+    return dr.Scene(mesh, cam, dr_lights(LIGHTS), dr.Material(**MATERIAL), model)
 
 
 @pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
@@ -65,15 +54,12 @@ def test_soft_render_equals_softras_by_brute_force(shading):
     settings = dr.RenderSettings(mode="soft", shading=shading, sigma=SIGMA, gamma=GAMMA,
                                  background=(0.1, 0.2, 0.3), capacity=16384)
     out = dr.render(scene, settings)
-    m = scene.material
     ref = soft_reference(
         vertices=np.asarray(scene.mesh.vertices), faces=np.asarray(scene.mesh.faces),
         normals=np.asarray(scene.mesh.normals), colors=np.asarray(scene.mesh.colors),
         model=np.asarray(scene.model), view=np.asarray(scene.camera.view),
         projection=np.asarray(scene.camera.projection), near=0.5, far=10.0, width=W, height=H,
-        lights=_lights_np(scene),
-        material={"color": np.asarray(m.color), "ka": m.ka, "kd": m.kd, "ks": m.ks,
-                  "shininess": m.shininess, "specular": m.specular},
+        lights=LIGHTS, material=MATERIAL,
         shading=shading, sigma=SIGMA, gamma=GAMMA, background=(0.1, 0.2, 0.3))
     rgb, alpha, depth, normal = ref
     # The scene is what the test claims: pixels that blend several pairs and the background.
