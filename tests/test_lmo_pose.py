@@ -1,0 +1,100 @@
+"""`examples/lmo_pose.py`: pose refinement on real LM-O photos (issue 13), its crop camera
+and resampling against direct computations, and a few real instances when ../shared is there."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffrast as dr
+
+EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
+sys.path.insert(0, str(EXAMPLES))
+import lmo_pose
+
+
+def test_crop_camera_maps_the_photo_pixels_onto_the_crop():
+    """A point seen at photo pixel `(u, v)` (OpenCV: centres at integers) lands in the crop at
+    `(u − x0 + 0.5)/s − 0.5` (`s = side/size`), through `diffrast.project` of the crop's
+    camera, with the world in units of `scale` mm."""
+    K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+    box, size, scale = (301.3, 270.8, 77.5), 96, 51.0
+    rng = np.random.default_rng(0)
+    p = rng.uniform([-30, -30, 900], [30, 30, 1100], (20, 3))  # mm, camera frame
+    uv = (p[:, :2] / p[:, 2:]) @ K[:2, :2].T + K[:2, 2]
+    s = box[2] / size
+    expected = (uv - np.array(box[:2]) + 0.5) / s - 0.5
+    camera = lmo_pose.crop_camera(K, box, size, scale)
+    win = np.asarray(dr.project(camera, jnp.asarray(p / scale, jnp.float32)), np.float64)
+    col, row = win[:, 0] - 0.5, size - win[:, 1] - 0.5  # window (bottom-left) -> image
+    np.testing.assert_allclose(np.stack([col, row], 1), expected, atol=2e-3)
+
+
+def test_resample_samples_the_crop_pixel_centres():
+    """Bilinear resampling reproduces a linear ramp exactly at the crop's sample points
+    `x0 + (j + 0.5)·s − 0.5` (s < 1: no prefilter); with s > 1 a constant stays constant."""
+    H, W = 60, 80
+    rows, cols = np.mgrid[0:H, 0:W].astype(np.float64)
+    image = np.stack([cols, rows, 2 * cols + rows], -1)
+    box, size = (10.3, 7.9, 40.0), 48
+    out = lmo_pose.resample(image, box, size)
+    s = box[2] / size
+    c = box[0] + (np.arange(size) + 0.5) * s - 0.5
+    r = box[1] + (np.arange(size) + 0.5) * s - 0.5
+    np.testing.assert_allclose(out[..., 0], np.broadcast_to(c, (size, size)), atol=1e-9)
+    np.testing.assert_allclose(out[..., 1], np.broadcast_to(r[:, None], (size, size)), atol=1e-9)
+    flat = lmo_pose.resample(np.full((H, W, 3), 0.25), (5.0, 5.0, 50.0), 20)
+    np.testing.assert_allclose(flat[2:-2, 2:-2], 0.25, atol=1e-12)
+
+
+def test_pose_errors_against_brute_force():
+    """ADD is the mean point distance; ADD-S the mean distance to the closest point (a loop);
+    the rotation error is the angle of `Rᵀ R_gt`."""
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(50, 3)) * 40
+    R_gt, t_gt = np.eye(3), np.array([0.0, 0.0, 1000.0])
+    R = lmo_pose.rotation([0.0, 1.0, 0.0], 7.0)
+    t = t_gt + np.array([3.0, 0.0, 4.0])
+    rot, trans, add = lmo_pose.pose_errors(R, t, R_gt, t_gt, pts, symmetric=False)
+    a, b = pts @ R.T + t, pts @ R_gt.T + t_gt
+    assert abs(rot - 7.0) < 1e-9 and abs(trans - 5.0) < 1e-12
+    assert abs(add - np.mean(np.linalg.norm(a - b, axis=1))) < 1e-9
+    _, _, adds = lmo_pose.pose_errors(R, t, R_gt, t_gt, pts, symmetric=True)
+    brute = np.mean([min(np.linalg.norm(x - y) for y in b) for x in a])
+    assert abs(adds - brute) < 1e-9 and adds <= add
+
+
+def test_perturbation_is_ten_degrees_and_ten_mm():
+    rng = np.random.default_rng(0)
+    R0, t0 = np.eye(3), np.array([10.0, -20.0, 900.0])
+    R, t = lmo_pose.perturb(R0, t0, rng)
+    rot, trans, _ = lmo_pose.pose_errors(R, t, R0, t0, np.zeros((1, 3)), symmetric=False)
+    assert abs(rot - 10.0) < 1e-9 and abs(trans - 10.0) < 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (lmo_pose.DATA / "test" / "000002" / "scene_gt.json").is_file(),
+                    reason="../shared/datasets/lmo_scene2_subset absent")
+def test_lmo_pose_refinement_on_real_photos(tmp_path):
+    """The example on two real instances of the cat (frames 3 and 47), as a user runs it,
+    bounded by the figures achieved (2026-12-22): rotation 9.9° -> 0.7° and 9.9° -> 7.3°;
+    with the start's depth both within ADD < 10 % of the diameter (2.9 and 9.8 mm of
+    15.5 mm). The full fit's depth drifts (36 and 13 mm): that is what the bounds leave."""
+    env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
+    proc = subprocess.run([sys.executable, str(EXAMPLES / "lmo_pose.py"), "--objects", "6",
+                           "--frames", "3,47", "-o", str(tmp_path)],
+                          check=False, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    result = json.loads((tmp_path / "results.json").read_text())
+    rows = result["instances"]
+    assert [(r["image"], r["name"]) for r in rows] == [(3, "cat"), (47, "cat")]
+    for r in rows:
+        assert abs(r["rot_deg"][0] - 9.9) < 0.1 and abs(r["trans_mm"][0] - 10.0) < 1e-6
+        assert r["depth_kept"]["success"]
+    assert rows[0]["rot_deg"][1] < 1.5 and rows[1]["rot_deg"][1] < 9.0  # the rotation is refined
+    assert result["summary"]["add_success_depth_kept"] == 1.0
