@@ -72,9 +72,9 @@ def load_instances(root: pathlib.Path, min_visib: float = 0.5):
         for g, i in zip(gt[image_id], info[image_id]):
             if i["visib_fract"] >= min_visib:
                 out.append({"image": int(image_id), "obj": int(g["obj_id"]), "K": K,
-                                "R": np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3),
-                                "t": np.asarray(g["cam_t_m2c"], np.float64),
-                                "visib": float(i["visib_fract"])})
+                            "R": np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3),
+                            "t": np.asarray(g["cam_t_m2c"], np.float64),
+                            "visib": float(i["visib_fract"])})
     return out
 
 
@@ -158,11 +158,13 @@ def resample(image, box, size: int):
     x0, y0, side = box
     s = side / size
     img = image.astype(np.float64)
-    if s > 1:  # average over the source footprint first (a separable box of width ~s)
-        k = int(np.ceil(s))
-        ker = np.ones(k) / k
-        img = np.apply_along_axis(lambda r: np.convolve(r, ker, mode="same"), 0, img)
-        img = np.apply_along_axis(lambda r: np.convolve(r, ker, mode="same"), 1, img)
+    if s > 1:  # average over the source footprint first: a centred box of width exactly s
+        from scipy.ndimage import correlate1d
+
+        x = np.arange(-int(np.ceil(s / 2)), int(np.ceil(s / 2)) + 1)
+        ker = np.clip(np.minimum(x + 0.5, s / 2) - np.maximum(x - 0.5, -s / 2), 0, None)
+        for axis in (0, 1):
+            img = correlate1d(img, ker / ker.sum(), axis=axis, mode="nearest")
     c = x0 + (np.arange(size) + 0.5) * s - 0.5
     r = y0 + (np.arange(size) + 0.5) * s - 0.5
     H, W = img.shape[:2]

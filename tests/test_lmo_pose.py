@@ -36,8 +36,9 @@ def test_crop_camera_maps_the_photo_pixels_onto_the_crop():
 
 
 def test_resample_samples_the_crop_pixel_centres():
-    """Bilinear resampling reproduces a linear ramp exactly at the crop's sample points
-    `x0 + (j + 0.5)·s − 0.5` (s < 1: no prefilter); with s > 1 a constant stays constant."""
+    """Resampling reproduces a linear ramp exactly at the crop's sample points
+    `x0 + (j + 0.5)·s − 0.5`: bilinear for s < 1; for s > 1 after a box prefilter of width s
+    that must be centred (an off-centre one shifts the crop); a constant stays constant."""
     H, W = 60, 80
     rows, cols = np.mgrid[0:H, 0:W].astype(np.float64)
     image = np.stack([cols, rows, 2 * cols + rows], -1)
@@ -49,7 +50,16 @@ def test_resample_samples_the_crop_pixel_centres():
     np.testing.assert_allclose(out[..., 0], np.broadcast_to(c, (size, size)), atol=1e-9)
     np.testing.assert_allclose(out[..., 1], np.broadcast_to(r[:, None], (size, size)), atol=1e-9)
     flat = lmo_pose.resample(np.full((H, W, 3), 0.25), (5.0, 5.0, 50.0), 20)
-    np.testing.assert_allclose(flat[2:-2, 2:-2], 0.25, atol=1e-12)
+    np.testing.assert_allclose(flat, 0.25, atol=1e-12)
+    for side in (30.0, 41.0, 47.0):  # s = 1.5, 2.05, 2.35: the centred box keeps a ramp
+        box, size = (12.2, 6.7, side), 20
+        out = lmo_pose.resample(image, box, size)
+        s = side / size
+        c = box[0] + (np.arange(size) + 0.5) * s - 0.5
+        r = box[1] + (np.arange(size) + 0.5) * s - 0.5
+        np.testing.assert_allclose(out[..., 0], np.broadcast_to(c, (size, size)), atol=1e-9)
+        np.testing.assert_allclose(out[..., 1], np.broadcast_to(r[:, None], (size, size)),
+                                   atol=1e-9)
 
 
 def test_pose_errors_against_brute_force():
