@@ -229,7 +229,7 @@ def refine(mesh, inst, R0, t0, photo, args, scale):
     soft = dr.RenderSettings(mode="soft", shading="flat", sigma=SIGMAS[0], gamma=1e-2)
     loss = ft.LossConfig(rgb_weight=0.0, silhouette_weight=1.0, robust="cauchy",
                          robust_scale=0.3, pyramid_levels=3)
-    steps, stopped = 0, []
+    steps, stopped, converged = 0, [], False
     for k in range(args.rounds):
         # The first round anneals σ from 3e-4 (a blur √σ of ~0.8 px at 96², the pyramid
         # gives the reach) down to 1e-6 (~0.05 px): SoftRas silhouettes are dilated by about
@@ -246,25 +246,83 @@ def refine(mesh, inst, R0, t0, photo, args, scale):
         scene = result.scene
         steps += result.steps
         stopped.append(result.stopped)
+        converged = result.converged
     M = np.asarray(scene.model, np.float64)
-    return M[:3, :3], M[:3, 3] * scale, {"steps": steps, "stopped": stopped, "box": box}
+    return M[:3, :3], M[:3, 3] * scale, {"steps": steps, "stopped": stopped,
+                                         "converged": converged, "box": box}
+
+
+def id_list(text: str) -> set[int]:
+    """`"1,5"` -> `{1, 5}` (argparse turns a ValueError into a one-line usage error)."""
+    return {int(v) for v in text.split(",") if v.strip()}
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise ValueError(text)
+    return value
+
+
+def count(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise ValueError(text)
+    return value
+
+
+def _write(out: pathlib.Path, data) -> None:
+    """`results.json` in `out`, atomically (after every instance: a killed run keeps what
+    it measured)."""
+    out.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=1)
+    os.replace(tmp, out / "results.json")
+
+
+def _summary(rows, args, seconds: float) -> dict:
+    n = len(rows)
+    asym = [r for r in rows if not r["symmetric"]] or rows
+    return {
+        "instances": n, "seconds": seconds, "size": args.size, "steps": args.steps,
+        "rounds": args.rounds, "faces": args.faces, "seed": args.seed,
+        "add_success_before": sum(r["success"][0] for r in rows) / n,
+        "add_success_after": sum(r["success"][1] for r in rows) / n,
+        "add_success_depth_kept": sum(r["depth_kept"]["success"] for r in rows) / n,
+        "converged": sum(r["converged"] for r in rows),
+        # rotation errors of the symmetric eggbox and glue are not meaningful (ADD-S is)
+        "rot_deg_median_asymmetric": [float(np.median([r["rot_deg"][k] for r in asym]))
+                                      for k in (0, 1)],
+        "trans_mm_median": [float(np.median([r["trans_mm"][k] for r in rows])) for k in (0, 1)],
+        "per_object": {NAMES[o]: {
+            "instances": sum(r["obj"] == o for r in rows),
+            "success_before": float(np.mean([r["success"][0] for r in rows if r["obj"] == o])),
+            "success_after": float(np.mean([r["success"][1] for r in rows if r["obj"] == o])),
+            "success_depth_kept": float(np.mean([r["depth_kept"]["success"] for r in rows
+                                                 if r["obj"] == o]))}
+            for o in sorted({r["obj"] for r in rows})}}
 
 
 def main(argv=None) -> int:
     def extra(p):
         p.add_argument("--data", default=str(DATA), help="the LM-O subset folder")
-        p.add_argument("--objects", default="", help="object ids, e.g. 1,5 (default: all)")
-        p.add_argument("--frames", default="", help="image ids, e.g. 3,47 (default: all)")
-        p.add_argument("--size", type=int, default=96, help="crop size in pixels (96)")
-        p.add_argument("--steps", type=int, default=8, help="LM steps per σ stage (8)")
-        p.add_argument("--rounds", type=int, default=2, help="colour-model rounds (2)")
-        p.add_argument("--faces", type=int, default=1500, help="decimated mesh size (1500)")
-        p.add_argument("--inner", type=int, default=1, help="erosion of the object's colour "
+        p.add_argument("--objects", type=id_list, default=set(),
+                       help="object ids, e.g. 1,5 (default: all)")
+        p.add_argument("--frames", type=id_list, default=set(),
+                       help="image ids, e.g. 3,47 (default: all)")
+        p.add_argument("--size", type=positive_int, default=96, help="crop size in pixels (96)")
+        p.add_argument("--steps", type=positive_int, default=8, help="LM steps per σ stage (8)")
+        p.add_argument("--rounds", type=positive_int, default=2, help="colour-model rounds (2)")
+        p.add_argument("--faces", type=positive_int, default=1500,
+                       help="decimated mesh size (1500)")
+        p.add_argument("--inner", type=count, default=1, help="erosion of the object's colour "
                        "sample, px (1)")
-        p.add_argument("--ring0", type=int, default=2, help="background ring from, px (2)")
-        p.add_argument("--ring1", type=int, default=16, help="background ring to, px (16)")
+        p.add_argument("--ring0", type=count, default=2, help="background ring from, px (2)")
+        p.add_argument("--ring1", type=positive_int, default=16, help="background ring to, px (16)")
         p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--limit", type=int, default=0, help="at most this many instances")
+        p.add_argument("--limit", type=count, default=0,
+                       help="at most this many instances (0: all)")
 
     args = parse_args(__doc__, "examples-out/lmo_pose", argv, extra)
     root = pathlib.Path(args.data)
@@ -280,14 +338,13 @@ def main(argv=None) -> int:
     starts = [perturb(i["R"], i["t"], rng) for i in instances]
     chosen = list(zip(instances, starts))
     if args.objects:
-        keep = {int(v) for v in args.objects.split(",")}
-        chosen = [c for c in chosen if c[0]["obj"] in keep]
+        chosen = [c for c in chosen if c[0]["obj"] in args.objects]
     if args.frames:
-        keep = {int(v) for v in args.frames.split(",")}
-        chosen = [c for c in chosen if c[0]["image"] in keep]
+        chosen = [c for c in chosen if c[0]["image"] in args.frames]
     if args.limit:
         chosen = chosen[:args.limit]
     objects, rows = {}, []
+    out = pathlib.Path(args.output)
     t_all = time.perf_counter()
     for inst, (R0, t0) in chosen:
         if inst["obj"] not in objects:
@@ -314,6 +371,8 @@ def main(argv=None) -> int:
                    R=[R0.tolist(), R.tolist()], t_mm=[t0.tolist(), tv.tolist()],
                    seconds=time.perf_counter() - t, **info)
         rows.append(row)
+        _write(out, {"summary": _summary(rows, args, time.perf_counter() - t_all),
+                     "instances": rows})
         print(f"{inst['image']:5d} {NAMES[inst['obj']]:>11s} visib {inst['visib']:.2f}  "
               f"rot {e0[0]:5.1f} -> {e1[0]:5.1f} deg  trans {e0[1]:5.1f} -> {e1[1]:5.1f} mm  "
               f"ADD{'-S' if sym else ''} {e0[2]:6.1f} -> {e1[2]:6.1f} mm "
@@ -324,34 +383,17 @@ def main(argv=None) -> int:
     if n == 0:
         print("lmo_pose: no instance selected", file=sys.stderr)
         return 2
-    before = sum(r["success"][0] for r in rows) / n
-    after = sum(r["success"][1] for r in rows) / n
-    summary = {
-        "instances": n, "seconds": time.perf_counter() - t_all, "size": args.size,
-        "steps": args.steps,
-        "rounds": args.rounds, "seed": args.seed,
-        "add_success_before": before, "add_success_after": after,
-        "add_success_depth_kept": sum(r["depth_kept"]["success"] for r in rows) / n,
-        "converged": sum(r["stopped"][-1] != "max_steps" for r in rows),
-        "rot_deg_median": [float(np.median([r["rot_deg"][k] for r in rows])) for k in (0, 1)],
-        "trans_mm_median": [float(np.median([r["trans_mm"][k] for r in rows])) for k in (0, 1)],
-        "per_object": {NAMES[o]: {
-            "instances": sum(r["obj"] == o for r in rows),
-            "success_after": float(np.mean([r["success"][1] for r in rows if r["obj"] == o]))}
-            for o in sorted({r["obj"] for r in rows})}}
-    print(f"\n{n} instances: ADD(-S) < 10 % of the diameter {100 * before:.0f} % -> "
-          f"{100 * after:.0f} % ({100 * summary['add_success_depth_kept']:.0f} % with the "
-          f"start's depth); median rotation error {summary['rot_deg_median'][0]:.1f} -> "
-          f"{summary['rot_deg_median'][1]:.1f} deg, translation "
+    summary = _summary(rows, args, time.perf_counter() - t_all)
+    _write(out, {"summary": summary, "instances": rows})
+    print(f"\n{n} instances: ADD(-S) < 10 % of the diameter "
+          f"{100 * summary['add_success_before']:.0f} % -> "
+          f"{100 * summary['add_success_after']:.0f} % "
+          f"({100 * summary['add_success_depth_kept']:.0f} % with the start's depth); median "
+          f"rotation error (asymmetric objects) {summary['rot_deg_median_asymmetric'][0]:.1f} "
+          f"-> {summary['rot_deg_median_asymmetric'][1]:.1f} deg, translation "
           f"{summary['trans_mm_median'][0]:.1f} -> {summary['trans_mm_median'][1]:.1f} mm "
-          f"({summary['seconds']:.0f} s); {summary['converged']} of {n} fits converged, the "
-          f"others stopped at the step limit (--steps)")
-    out = pathlib.Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump({"summary": summary, "instances": rows}, fh, indent=1)
-    os.replace(tmp, out / "results.json")
+          f"({summary['seconds']:.0f} s); {summary['converged']} of {n} fits converged (the "
+          f"others: `stopped` per instance in results.json; mostly the step limit, --steps)")
     return 0
 
 
