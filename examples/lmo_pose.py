@@ -28,7 +28,9 @@ silhouette barely sees depth: 1 px of apparent size is ~2 % of the distance, 20 
     python examples/lmo_pose.py [--quick] [--objects 1,5] [--frames 3,47] [--size 96]
                                 [--steps 8] [--rounds 2] [--limit N] [-o examples-out/lmo_pose]
 
-Writes `results.json` (every instance) and prints a table. Exit code 0 when it ran.
+Writes `results.json` (every instance, rewritten after each) and prints a table. Exit code 0
+when it ran, 2 for bad arguments or missing data. Needs the `test` extra (scipy for ADD-S,
+fast-simplification for the decimation): `pip install -e ".[test]"`.
 """
 
 from __future__ import annotations
