@@ -97,23 +97,21 @@ def load_object(root: pathlib.Path, obj: int, faces: int):
 # ---------------------------------------------------------------- geometry
 
 
-def rotation(axis, degrees: float) -> np.ndarray:
-    a = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-    th = np.radians(degrees)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * k @ k
-
-
 def perturb(R, t, rng, degrees=10.0, mm=10.0):
     """GT rotated by `degrees` about a random axis (in the camera frame, about the object's
     centre) and moved by `mm` in a random direction."""
     axis, shift = rng.normal(size=3), rng.normal(size=3)
-    return rotation(axis, degrees) @ R, t + mm * shift / np.linalg.norm(shift)
+    from scipy.spatial.transform import Rotation
+
+    turn = Rotation.from_rotvec(np.radians(degrees) * axis / np.linalg.norm(axis)).as_matrix()
+    return turn @ R, t + mm * shift / np.linalg.norm(shift)
 
 
 def pose_errors(R, t, R_gt, t_gt, pts, symmetric: bool):
     """Rotation error (degrees), translation error (mm), ADD or ADD-S (mm)."""
-    cos = np.clip((np.trace(R.T @ R_gt) - 1) / 2, -1, 1)
+    pose, true = np.eye(4), np.eye(4)
+    pose[:3, :3], pose[:3, 3], true[:3, :3], true[:3, 3] = R, t, R_gt, t_gt
+    degrees, distance = ft.synthetic.pose_error(pose, true)
     a = pts @ R.T + t
     b = pts @ R_gt.T + t_gt
     if symmetric:
@@ -122,7 +120,7 @@ def pose_errors(R, t, R_gt, t_gt, pts, symmetric: bool):
         add = float(np.mean(cKDTree(b).query(a)[0]))
     else:
         add = float(np.mean(np.linalg.norm(a - b, axis=1)))
-    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(t - t_gt)), add
+    return degrees, distance, add
 
 
 def project(K, R, t, pts):
@@ -183,15 +181,10 @@ def resample(image, box, size: int):
 
 
 def _dilate(mask, r: int):
-    out = mask.copy()
-    for _ in range(r):
-        m = out.copy()
-        m[1:] |= out[:-1]
-        m[:-1] |= out[1:]
-        m[:, 1:] |= out[:, :-1]
-        m[:, :-1] |= out[:, 1:]
-        out = m
-    return out
+    """`mask` grown by `r` px (4-neighbourhood, outside the image counts as False)."""
+    from scipy.ndimage import binary_dilation
+
+    return binary_dilation(mask, iterations=r) if r > 0 else mask.copy()
 
 
 def foreground_probability(rgb, silhouette, inner: int, ring: tuple[int, int]):

@@ -10,6 +10,7 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import diffrast as dr
 
@@ -68,7 +69,7 @@ def test_pose_errors_against_brute_force():
     rng = np.random.default_rng(1)
     pts = rng.normal(size=(50, 3)) * 40
     R_gt, t_gt = np.eye(3), np.array([0.0, 0.0, 1000.0])
-    R = lmo_pose.rotation([0.0, 1.0, 0.0], 7.0)
+    R = Rotation.from_rotvec([0.0, np.radians(7.0), 0.0]).as_matrix()
     t = t_gt + np.array([3.0, 0.0, 4.0])
     rot, trans, add = lmo_pose.pose_errors(R, t, R_gt, t_gt, pts, symmetric=False)
     a, b = pts @ R.T + t, pts @ R_gt.T + t_gt
