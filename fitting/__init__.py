@@ -8,7 +8,8 @@
     result.scene, result.estimates, result.converged               # fitted scene, ± errors
 
 The data flow, one module per idea: `params` (`Free` selections of a scene ↔ one flat `y`;
-each leaf with its reparameterisation from `reparam`, poses on SE(3) via `lie`) →
+each leaf with its reparameterisation from `reparam`, poses on SE(3) via `lie`, optionally
+a Gaussian `Prior`) →
 `objective` (`Target`s, `LossConfig`, `residual_fn(y, objective)`, with `losses`: masks,
 pyramid, robust) → `solvers` (optimistix solvers by name, for the command line) → `driver`
 (the step loop: progress, keep-best, stopping, multi-start) → `fitter` (`fit`,
@@ -51,6 +52,7 @@ from .photoset import lambertian_lights as lambertian_lights
 from .block_lm import BlockLMResult as BlockLMResult
 from .block_lm import block_lm as block_lm
 from .params import Params as Params
+from .params import Prior as Prior
 from .reparam import Additive as Additive
 from .reparam import Logit as Logit
 from .reparam import LogScale as LogScale
@@ -64,7 +66,7 @@ from .uncertainty import standard_errors as standard_errors
 __all__ = [
     "Additive", "as_solver", "Aux", "block_lm", "BlockLMResult", "Estimate", "evaluate", "fit", "fit_objective",
     "FitResult", "fit_lights", "Free", "lambertian_lights", "lie", "LightSetFit", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
-    "Objective", "Params", "PhotoSet", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
+    "Objective", "Params", "PhotoSet", "Prior", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
     "solvers", "standard_errors", "synthesize", "synthetic", "Target", "trace_count",
     "Uncertainty", "UnitDirection",
 ]

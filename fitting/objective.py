@@ -13,8 +13,10 @@ changing σ/γ for annealing or swapping targets never recompiles. Per view the 
 
     robust( rgb_weight · pyramid(mask ⊙ (rgb − target)) ,  silhouette_weight · (alpha − mask) )
 
-concatenated over views, where `rgb` is the render (exactly what `diffrast.render` and
-`diffrast render` produce, so targets rendered by diffrast match the model). With
+concatenated over views, then the prior residuals `deviation / sigma` of the free leaves
+with a `fitting.Prior` (Gaussian, not robustified; MAP estimation). `rgb` is the render
+(exactly what `diffrast.render` and `diffrast render` produce, so targets rendered by
+diffrast match the model). With
 `LossConfig(fade=True)` it is faded to the background where the coverage is low (see there).
 The silhouette block exists only for targets with a mask (the alpha channel of an RGBA
 target) when `silhouette_weight > 0`. `aux` (`Aux`) carries the loss, the
@@ -294,13 +296,14 @@ class Objective(eqx.Module):
                 m += 3 * (-(-h // 2**k)) * (-(-w // 2**k))
             if t.mask is not None and self.loss.silhouette:
                 m += h * w
-        return m
+        return m + self.params.prior_size
 
     def residual_layout(self) -> tuple[tuple[int, int, int, int], ...]:
         """`((offset, h, w, c), ...)`: the residual vector as images, in order: per view the
         colour residuals (one image per pyramid level, coarse to fine) and the silhouette
         residuals (`c = 1`) when there are any. Used for the spatially correlated standard
-        errors (`fitting.uncertainty`); the blocks cover `num_residuals` exactly."""
+        errors (`fitting.uncertainty`); the blocks cover `num_residuals` exactly, except for the
+        prior residuals at the end (`Params.prior_size`), which are not images."""
         out, offset = [], 0
         for t in self.targets:
             h, w = t.rgb.shape[:2]
@@ -335,12 +338,14 @@ class Objective(eqx.Module):
                 n = t.mask.size
                 xs.append(np.zeros(n))
                 scales.append(np.zeros(n))
+        xs.append(np.zeros(self.params.prior_size))
+        scales.append(np.zeros(self.params.prior_size))
         return np.concatenate(xs), np.concatenate(scales)
 
     def effective_count(self) -> float:
-        """Residuals that carry information: masked-out RGB residuals are not counted
-        (used for the degrees of freedom of the standard errors)."""
-        m = 0.0
+        """Residuals that carry information: masked-out RGB residuals are not counted, prior
+        residuals are (used for the degrees of freedom of the standard errors)."""
+        m = float(self.params.prior_size)
         for t in self.targets:
             h, w = t.rgb.shape[:2]
             if t.mask is None:
@@ -390,6 +395,8 @@ def _residuals(y, objective: Objective) -> tuple[Array, Aux]:
         overflow.append(out.overflow)
         needed.append(out.fragments_needed)
     r = losses.robust_residuals(jnp.concatenate(parts), cfg.robust, cfg.robust_scale)
+    if objective.params.priors:  # Gaussian: not robustified
+        r = jnp.concatenate([r, objective.params.prior_residuals(y)])
     aux = Aux(loss=losses.sum_of_squares(r), rgb=tuple(rgbs), alpha=tuple(alphas),
               overflow=jnp.any(jnp.stack(overflow)), needed=jnp.max(jnp.stack(needed)))
     return r, aux

@@ -41,33 +41,80 @@ import diffrast as dr
 
 from .reparam import Additive
 
-__all__ = ["Free", "Params", "path_label"]
+__all__ = ["Free", "Params", "Prior", "path_label"]
 
 _GEOMETRIC = ("model", "camera", "mesh.vertices")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Prior:
+    """A Gaussian prior on one free leaf: the residuals `deviation(value, mean) / sigma` are
+    appended to the fit's (MAP estimation; what a tracker's predicted pose or a detector's
+    estimate with a known uncertainty gives).
+
+    `deviation` is the leaf's offset from `mean` in its reparameterisation's coordinates
+    (`kind(mean).inverse(value)`; for `Rigid` the rotation vector in radians, then the
+    translation in scene units, of `mean⁻¹ · value`, `Rigid.deviation`). `sigma` is a
+    positive scalar or one value per coordinate (`[size]`), in units where the image
+    residuals have unit noise: for image residuals with noise standard deviation `s` and a
+    prior standard deviation `σ`, give `sigma = σ / s`. `mean`: a value of the leaf (a 4x4
+    matrix for a pose); None: its initial value. Both are array data: changing them never
+    recompiles a fit.
+    """
+
+    sigma: object
+    mean: object = None
+
+    def __post_init__(self):
+        sigma = np.asarray(self.sigma, np.float64)
+        if sigma.ndim > 1 or not np.all(np.isfinite(sigma)) or not np.all(sigma > 0):
+            raise ValueError(f"Prior(sigma=...) must be a positive finite scalar or a vector "
+                             f"of them; got {self.sigma!r}")
 
 
 @dataclasses.dataclass(frozen=True)
 class Free:
     """One free leaf: `where(scene)` returns it, `kind(initial, name=label, **options)` builds
-    its reparameterisation (default `Additive`); `label` overrides the path label."""
+    its reparameterisation (default `Additive`); `label` overrides the path label; `prior`
+    (a `Prior`) adds a Gaussian prior on it."""
 
     where: Callable
     kind: Callable = Additive
     label: str | None = None
     options: tuple = ()
+    prior: Prior | None = None
 
     def __init__(self, where: Callable, kind: Callable = Additive, *, label: str | None = None,
-                 **options):
+                 prior: Prior | None = None, **options):
         if not callable(where):
             raise TypeError(f"Free(where=...) must be a function of the scene, such as "
                             f"`lambda s: s.model`; got {type(where).__name__}")
         if not callable(kind):
             raise TypeError(f"Free(kind=...) must be a reparameterisation class such as "
                             f"fitting.Rigid; got {type(kind).__name__}")
+        if prior is not None and not isinstance(prior, Prior):
+            raise TypeError(f"Free(prior=...) must be a fitting.Prior or None; got "
+                            f"{type(prior).__name__}")
         object.__setattr__(self, "where", where)
         object.__setattr__(self, "kind", kind)
         object.__setattr__(self, "label", label)
         object.__setattr__(self, "options", tuple(sorted(options.items())))
+        object.__setattr__(self, "prior", prior)
+
+
+def _deviation(reparam, value) -> Array:
+    """`value` against `reparam.base` in the prior's coordinates (see `Prior`)."""
+    fn = getattr(reparam, "deviation", None)
+    return reparam.inverse(value) if fn is None else fn(value)
+
+
+class _PriorTerm(eqx.Module):
+    """A `Prior` bound to free leaf `index`: `centre` the reparameterisation at the mean,
+    `scale` `1/sigma` per coordinate."""
+
+    centre: object
+    scale: Float[Array, " k"]
+    index: int = eqx.field(static=True)
 
 
 class _Slot:
@@ -124,6 +171,24 @@ def _path(tree, free: Free, k: int):
     return got.path
 
 
+def _prior_term(free: Free, k: int, leaf, name: str, reparam) -> _PriorTerm:
+    """`free.prior` checked against its leaf and bound (see `Prior`)."""
+    prior = free.prior
+    mean = leaf if prior.mean is None else prior.mean
+    if np.shape(mean) != np.shape(leaf):
+        raise ValueError(f"free[{k}]: Prior(mean=...) of {name} must have the leaf's shape "
+                         f"{np.shape(leaf)}; got {np.shape(mean)}")
+    dtype = jnp.asarray(leaf).dtype
+    centre = free.kind(jnp.asarray(mean, dtype), name=f"{name} (prior mean)",
+                       **dict(free.options))
+    sigma = np.asarray(prior.sigma, np.float64)
+    if sigma.ndim == 1 and sigma.shape != (reparam.size,):
+        raise ValueError(f"free[{k}]: Prior(sigma=...) of {name} must be a scalar or have "
+                         f"{reparam.size} values (one per coordinate); got {sigma.shape[0]}")
+    scale = jnp.asarray(np.broadcast_to(1.0 / sigma, (reparam.size,)), dtype)
+    return _PriorTerm(centre, scale, k)
+
+
 def _identity(tree):
     return tree
 
@@ -140,15 +205,18 @@ class Params(eqx.Module):
     tree: object
     cameras: tuple
     reparams: tuple
+    priors: tuple
     paths: tuple = eqx.field(static=True)
     names: tuple = eqx.field(static=True)
     build: Callable = eqx.field(static=True)
     dtype: np.dtype = eqx.field(static=True)
 
-    def __init__(self, tree, cameras, reparams, paths, names, build=_identity, dtype=None):
+    def __init__(self, tree, cameras, reparams, paths, names, build=_identity, dtype=None,
+                 priors=()):
         self.tree, self.cameras, self.reparams = tree, tuple(cameras), tuple(reparams)
         self.paths, self.names, self.build = tuple(paths), tuple(names), build
         self.dtype = np.dtype(build(tree).mesh.vertices.dtype if dtype is None else dtype)
+        self.priors = tuple(priors)
 
     @classmethod
     def create(cls, scene, free: Free | Sequence[Free], *, cameras: Sequence | None = None,
@@ -181,7 +249,7 @@ class Params(eqx.Module):
             if c is not None and not isinstance(c, dr.AbstractCamera):
                 raise TypeError(f"cameras[{k}] must be a diffrast camera or None; got "
                                 f"{type(c).__name__}")
-        paths, names, reparams = [], [], []
+        paths, names, reparams, priors = [], [], [], []
         for k, f in enumerate(free):
             path = _path(scene, f, k)
             if path in paths:
@@ -194,13 +262,16 @@ class Params(eqx.Module):
             paths.append(path)
             names.append(name)
             reparams.append(f.kind(leaf, name=name, **dict(f.options)))
+            if f.prior is not None:
+                priors.append(_prior_term(f, k, leaf, name, reparams[-1]))
         if None not in cameras and any(path_label(p).startswith("camera") for p in paths):
             raise ValueError("free: the scene's camera is free but no target uses it (every "
                              "target has its own camera); free leaves of the scene's camera "
                              "need a target without `camera`")
         if len(set(names)) != len(names):
             raise ValueError(f"free: two free leaves have the same label: {names}")
-        return cls(scene, cameras, reparams, paths, names, build, base.mesh.vertices.dtype)
+        return cls(scene, cameras, reparams, paths, names, build, base.mesh.vertices.dtype,
+                   priors)
 
     # ------------------------------------------------------------------ layout
     @property
@@ -217,6 +288,21 @@ class Params(eqx.Module):
         """Whether a free leaf moves geometry (model, camera or vertices): such fits need the
         soft renderer's silhouette gradients."""
         return any(path_label(p).startswith(_GEOMETRIC) for p in self.paths)
+
+    @property
+    def prior_size(self) -> int:
+        """The number of prior residuals (static): the coordinates of every free leaf with a
+        `Prior`."""
+        return sum(self.reparams[p.index].size for p in self.priors)
+
+    def prior_residuals(self, y: Float[ArrayLike, " n"]) -> Float[Array, " p"]:
+        """`deviation(value, mean) / sigma` of every free leaf with a `Prior`, in `y` order
+        (`[prior_size]`; empty without priors)."""
+        if not self.priors:
+            return jnp.zeros((0,), self.dtype)
+        values = tuple(self.values(y).values())
+        return jnp.concatenate([(_deviation(p.centre, values[p.index]) * p.scale)
+                                .astype(self.dtype) for p in self.priors])
 
     def view_cameras(self) -> tuple:
         """The camera of every target at the initial values."""

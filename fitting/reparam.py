@@ -18,7 +18,9 @@ expressed in the object's own frame; see `fitting.lie`); `mode="rotation"` or
 such poses (`6K` parameters).
 `UnitDirection` rotates the initial direction about axes `e₁, e₂ ⊥ base`, so its two
 parameters are exactly the two degrees of freedom of a direction (no gauge freedom).
-`inverse(value)` returns the `u` that reproduces `value` (the round trip).
+`inverse(value)` returns the `u` that reproduces `value` (the round trip). `deviation(value)`
+(`Rigid` only; the others use `inverse`) measures `value` against `base` in the coordinates
+a `fitting.Prior` is given in.
 
 Start values on a bound. `u = 0` reproduces the initial value exactly, so a value the map
 cannot reach is refused rather than moved: `LogScale` needs values `> 0` and `Logit` values
@@ -261,6 +263,19 @@ class Rigid(eqx.Module):
             if self.mode == "translation":
                 return delta[3:]
             return delta
+
+        return jnp.ravel(self._each(one, self._rigid(value)))
+
+    def deviation(self, value) -> Float[Array, " n"]:
+        """`(ω, t)` of `P0⁻¹ · rigid(value)`: the rotation vector (radians) and translation
+        (scene units, in the base's object frame) of `value` relative to the base, in `u`'s
+        order and mode (ω only for `"rotation"`, t only for `"translation"`). What a
+        `fitting.Prior` on a pose measures: unlike the twist's `v`, `t` is the displacement
+        of the object's origin, decoupled from the rotation."""
+        def one(base, _, rigid):
+            D = lie.rigid_inverse(base) @ rigid
+            w, t = lie.so3_log(D[:3, :3]), D[:3, 3]
+            return {"full": jnp.concatenate([w, t]), "rotation": w, "translation": t}[self.mode]
 
         return jnp.ravel(self._each(one, self._rigid(value)))
 
