@@ -19,6 +19,14 @@ direction (fixed seed), and the pose is fitted back from the photo alone:
    1–2·√σ, so a fit that stops at σ = 3e-4 sits ~50 mm too far even against a perfect mask);
    then the colour models are re-estimated at the fitted pose and the fit repeated from
    σ = 1e-4 (`--rounds`).
+4. **Prior** (MAP): the start's own uncertainty as a Gaussian prior on the pose
+   (`fitting.Prior`, centred on the start in every round): 10°/√3 per rotation coordinate and
+   10 mm/√3 per translation coordinate, in units of the image residuals' noise
+   `--prior-noise` (3; 0 turns the prior off). A silhouette barely sees depth, and without
+   the prior the fitted depth scatters by ~20 mm (ADD success 54 % of all 167 instances,
+   below the start's 82 %). The noise level was chosen among 0.3 / 1 / 3 on the 25
+   instances of frames 649, 750, 909 and 1038 (72 / 84 / 96 % ADD success there; 56 %
+   without the prior).
 
 Reported per instance and overall: rotation / translation errors before and after, and
 ADD (ADD-S for the symmetric eggbox and glue) against 10 % of the object diameter, for the
@@ -26,7 +34,8 @@ full fit and for its rotation and line of sight with the start's depth (a monocu
 silhouette barely sees depth: 1 px of apparent size is ~2 % of the distance, 20 mm at 1 m).
 
     python examples/lmo_pose.py [--quick] [--objects 1,5] [--frames 3,47] [--size 96]
-                                [--steps 8] [--rounds 2] [--limit N] [-o examples-out/lmo_pose]
+                                [--steps 8] [--rounds 2] [--prior-noise 3] [--limit N]
+                                [-o examples-out/lmo_pose]
 
 Writes `results.json` (every instance, rewritten after each) and prints a table. Exit code 0
 when it ran, 2 for bad arguments or missing data. Needs the `test` extra (scipy for ADD-S,
@@ -37,10 +46,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import pathlib
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -56,6 +63,7 @@ SYMMETRIC = (10, 11)  # eggbox, glue (BOP's models_info lists symmetries for the
 NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox", 11: "glue",
          12: "holepuncher"}
 BINS = 16  # per colour channel
+DEGREES, MM = 10.0, 10.0  # the start's perturbation
 SIGMAS = (3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6)  # the σ schedule (with a 3-level pyramid)
 
 
@@ -97,7 +105,7 @@ def load_object(root: pathlib.Path, obj: int, faces: int):
 # ---------------------------------------------------------------- geometry
 
 
-def perturb(R, t, rng, degrees=10.0, mm=10.0):
+def perturb(R, t, rng, degrees=DEGREES, mm=MM):
     """GT rotated by `degrees` about a random axis (in the camera frame, about the object's
     centre) and moved by `mm` in a random direction."""
     axis, shift = rng.normal(size=3), rng.normal(size=3)
@@ -224,6 +232,15 @@ def refine(mesh, inst, R0, t0, photo, args, scale):
     soft = dr.RenderSettings(mode="soft", shading="flat", sigma=SIGMAS[0], gamma=1e-2)
     loss = ft.LossConfig(rgb_weight=0.0, silhouette_weight=1.0, robust="cauchy",
                          robust_scale=0.3, pyramid_levels=3)
+    prior = None
+    if args.prior_noise > 0:
+        # The start's own uncertainty as a Gaussian prior (MAP): 10° about a random axis and
+        # 10 mm in a random direction are about 10/√3 per coordinate; in units of the image
+        # residuals' noise (`--prior-noise`), centred on the start in every round.
+        sigma = np.r_[np.full(3, np.radians(DEGREES) / np.sqrt(3)),
+                      np.full(3, MM / np.sqrt(3) / scale)] / args.prior_noise
+        prior = ft.Prior(sigma, mean=np.asarray(scene.model))
+    free = ft.Free(lambda s: s.model, ft.Rigid, prior=prior)
     steps, stopped, converged = 0, [], False
     for k in range(args.rounds):
         # The first round anneals σ from 3e-4 (a blur √σ of ~0.8 px at 96², the pyramid
@@ -234,7 +251,7 @@ def refine(mesh, inst, R0, t0, photo, args, scale):
         sil = np.asarray(dr.render(scene, hard).alpha) > 0.5
         pf = foreground_probability(crop, sil, inner=args.inner, ring=(args.ring0, args.ring1))
         target = ft.Target(crop.astype(np.float32), mask=pf.astype(np.float32))
-        result = ft.fit(scene, [target], ft.Free(lambda s: s.model, ft.Rigid),
+        result = ft.fit(scene, [target], free,
                         ft.solvers.LevenbergMarquardt(rtol=1e-5, atol=1e-7),
                         settings=soft, loss=loss, schedule=schedule, patience=3,
                         uncertainty=False, progress=False, frame_every=0)
@@ -266,14 +283,19 @@ def count(text: str) -> int:
     return value
 
 
+def nonnegative(text: str) -> float:
+    value = float(text)
+    if not value >= 0 or value == float("inf"):
+        raise ValueError(text)
+    return value
+
+
 def _write(out: pathlib.Path, data) -> None:
     """`results.json` in `out`, atomically (after every instance: a killed run keeps what
     it measured)."""
     out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=1)
-    os.replace(tmp, out / "results.json")
+    with dr.atomic_path(out / "results.json") as tmp:
+        tmp.write_text(json.dumps(data, indent=1))
 
 
 def _summary(rows, args, seconds: float) -> dict:
@@ -282,6 +304,7 @@ def _summary(rows, args, seconds: float) -> dict:
     return {
         "instances": n, "seconds": seconds, "size": args.size, "steps": args.steps,
         "rounds": args.rounds, "faces": args.faces, "seed": args.seed,
+        "prior_noise": args.prior_noise,
         "add_success_before": sum(r["success"][0] for r in rows) / n,
         "add_success_after": sum(r["success"][1] for r in rows) / n,
         "add_success_depth_kept": sum(r["depth_kept"]["success"] for r in rows) / n,
@@ -315,6 +338,9 @@ def main(argv=None) -> int:
                        "sample, px (1)")
         p.add_argument("--ring0", type=count, default=2, help="background ring from, px (2)")
         p.add_argument("--ring1", type=positive_int, default=16, help="background ring to, px (16)")
+        p.add_argument("--prior-noise", type=nonnegative, default=3.0,
+                       help="MAP: a Gaussian prior centred on the start with the "
+                       "perturbation's size, relative to this image-residual noise (0: none)")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--limit", type=count, default=0,
                        help="at most this many instances (0: all)")

@@ -92,10 +92,10 @@ def test_perturbation_is_ten_degrees_and_ten_mm():
 @pytest.mark.skipif(not (lmo_pose.DATA / "test" / "000002" / "scene_gt.json").is_file(),
                     reason="../shared/datasets/lmo_scene2_subset absent")
 def test_lmo_pose_refinement_on_real_photos(tmp_path):
-    """The example on two real instances of the cat (frames 3 and 47), as a user runs it,
-    bounded by the figures achieved (2026-12-22): rotation 9.9° -> 2.8° and 9.9° -> 7.3°;
-    with the start's depth both within ADD < 10 % of the diameter (3.9 and 9.8 mm of
-    15.5 mm). The full fit's depth drifts (42 and 13 mm): that is what the bounds leave."""
+    """The example on two real instances of the cat (frames 3 and 47), as a user runs it
+    (with its default prior on the start, `--prior-noise 3`), bounded by the figures
+    achieved (2026-12-22): rotation 9.9° -> 5.0° and 9.9° -> 8.2°, ADD 6.1 and 9.5 mm of the
+    15.5 mm threshold (10 % of the diameter), with the start's depth 6.1 and 10.0 mm."""
     env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
     proc = subprocess.run([sys.executable, str(EXAMPLES / "lmo_pose.py"), "--objects", "6",
                            "--frames", "3,47", "-o", str(tmp_path)],
@@ -106,6 +106,46 @@ def test_lmo_pose_refinement_on_real_photos(tmp_path):
     assert [(r["image"], r["name"]) for r in rows] == [(3, "cat"), (47, "cat")]
     for r in rows:
         assert abs(r["rot_deg"][0] - 9.9) < 0.1 and abs(r["trans_mm"][0] - 10.0) < 1e-6
-        assert r["depth_kept"]["success"]
-    assert rows[0]["rot_deg"][1] < 4.0 and rows[1]["rot_deg"][1] < 9.0  # the rotation is refined
-    assert result["summary"]["add_success_depth_kept"] == 1.0
+        assert r["success"][1] and r["depth_kept"]["success"]
+    assert rows[0]["rot_deg"][1] < 6.5 and rows[1]["rot_deg"][1] < 9.5  # the rotation is refined
+    assert result["summary"]["add_success_after"] == 1.0
+
+
+@pytest.mark.parametrize("argv", [["--prior-noise", "-1"], ["--prior-noise", "inf"],
+                                  ["--size", "0"], ["--objects", "a,b"], ["--limit", "-2"]])
+def test_bad_arguments_are_one_line_errors_with_exit_code_2(argv, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        lmo_pose.main(argv)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "Traceback" not in "\n".join(err) and ": error: argument --" in err[-1]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (lmo_pose.DATA / "test" / "000002" / "scene_gt.json").is_file(),
+                    reason="../shared/datasets/lmo_scene2_subset absent")
+def test_soft_silhouette_depth_bias_shrinks_with_sigma(tmp_path):
+    """`benchmarks/silhouette_bias.py` at two σ: fitted from the true pose against its exact
+    hard mask, the ape (frame 79) ends 26.4 mm too far at σ = 1e-4 and 1.3 mm at 1e-6
+    (2026-12-22, 30 steps; README)."""
+    env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.silhouette_bias", "--sigmas",
+                           "1e-4,1e-6", "--no-start", "-o", str(tmp_path)],
+                          cwd=EXAMPLES.parent, check=False, capture_output=True, text=True,
+                          timeout=600, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    rows = json.loads((tmp_path / "silhouette_bias.json").read_text())["rows"]
+    assert [r["sigma"] for r in rows] == [1e-4, 1e-6]
+    assert 18 < rows[0]["depth_mm"] < 35  # too far: the blurred silhouette is wider
+    assert abs(rows[1]["depth_mm"]) < 4 and rows[1]["add_mm"] < 5
+    assert (tmp_path / "silhouette_bias.md").read_text().count("\n| 1e-0") == 2
+
+
+def test_silhouette_bias_refuses_bad_arguments(capsys):
+    from benchmarks import silhouette_bias
+
+    for argv in (["--sigmas", "0"], ["--sigmas", "1e-4,x"], ["--size", "0"]):
+        with pytest.raises(SystemExit) as exit_:
+            silhouette_bias.main(argv)
+        assert exit_.value.code == 2
+        assert ": error: argument --" in capsys.readouterr().err.strip().splitlines()[-1]
