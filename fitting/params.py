@@ -189,6 +189,17 @@ def _prior_term(free: Free, k: int, leaf, name: str, reparam) -> _PriorTerm:
     return _PriorTerm(centre, scale, k)
 
 
+def _float_dtype(*trees) -> np.dtype:
+    """The promoted dtype of every float array leaf of `trees` (what a render of them gives)."""
+    leaves = [x for x in jax.tree.leaves(trees) if eqx.is_inexact_array(x)]
+    return np.dtype(jnp.result_type(*leaves) if leaves else jnp.result_type(float))
+
+
+def _cast(tree, dtype):
+    """`tree` with every float array leaf in `dtype` (others unchanged)."""
+    return jax.tree.map(lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, tree)
+
+
 def _identity(tree):
     return tree
 
@@ -199,7 +210,8 @@ class Params(eqx.Module):
     **Fields:** `tree` the initial scene (a `diffrast.Scene`, or any pytree `build` turns into
     one), `cameras` (tuple, one per target: a camera or None), `reparams` (one per free leaf,
     in `y` order); static: `paths`, `names` (one label per free leaf), `build`, `dtype`
-    (the scene's float dtype, that of `y`).
+    (the fit's float dtype, that of `y`: `create` promotes the float leaves of the scene and
+    the cameras, as a render of them would, and casts every one of them to it).
     """
 
     tree: object
@@ -249,6 +261,11 @@ class Params(eqx.Module):
             if c is not None and not isinstance(c, dr.AbstractCamera):
                 raise TypeError(f"cameras[{k}] must be a diffrast camera or None; got "
                                 f"{type(c).__name__}")
+        # One dtype for the whole fit: float32 geometry beside a float64 camera (jax_enable_x64
+        # and numpy intrinsics) would render in float64 against float32 parameters.
+        dtype = _float_dtype(scene, base, cameras)
+        scene, cameras = _cast(scene, dtype), _cast(cameras, dtype)
+        base = build(scene)
         paths, names, reparams, priors = [], [], [], []
         for k, f in enumerate(free):
             path = _path(scene, f, k)
@@ -270,8 +287,7 @@ class Params(eqx.Module):
                              "need a target without `camera`")
         if len(set(names)) != len(names):
             raise ValueError(f"free: two free leaves have the same label: {names}")
-        return cls(scene, cameras, reparams, paths, names, build, base.mesh.vertices.dtype,
-                   priors)
+        return cls(scene, cameras, reparams, paths, names, build, dtype, priors)
 
     # ------------------------------------------------------------------ layout
     @property

@@ -335,3 +335,28 @@ def test_a_solver_name_is_refused(scene):
         ft.fit(scene, [np.zeros((20, 24, 3))], ft.Free(lambda s: s.model, ft.Rigid), "lm")
     with pytest.raises(TypeError, match="solver must be an optimistix"):
         ft.fit(scene, [np.zeros((20, 24, 3))], ft.Free(lambda s: s.model, ft.Rigid), 3.0)
+
+
+def test_float32_geometry_with_a_float64_camera_fits_in_one_dtype():
+    """Under jax_enable_x64, intrinsics from numpy give a float64 camera beside float32
+    geometry: the fit promotes (as the render would) and casts every float leaf, instead of
+    float32 parameters against float64 residuals (LM's linear solve refused those)."""
+    s32, _ = scene_from_spec(sf.with_overrides(sf.default_scene(), width=12, height=12),
+                             dtype=jnp.float32)
+    cam = jax.tree.map(lambda x: x.astype(jnp.float64) if jnp.issubdtype(
+        getattr(x, "dtype", int), jnp.floating) else x, s32.camera)
+    mixed = dataclasses.replace(s32, camera=cam)
+    assert s32.mesh.vertices.dtype == jnp.float32 and cam.view.dtype == jnp.float64
+    params = ft.Params.create(mixed, ft.Free(lambda s: s.model, ft.Rigid))
+    assert params.dtype == np.float64 and params.y0().dtype == jnp.float64
+    floats = [x for x in jax.tree_util.tree_leaves(params.bind(params.y0())[0])
+              if jnp.issubdtype(x.dtype, jnp.floating)]
+    assert {x.dtype for x in floats} == {jnp.dtype(jnp.float64)}
+    target = np.asarray(dr.render(s32, dr.RenderSettings(mode="soft")).rgb)
+    result = ft.fit(mixed, [target], ft.Free(lambda s: s.model, ft.Rigid),
+                    ft.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8), steps=2,
+                    uncertainty=False)
+    assert result.scene.model.dtype == jnp.float64
+    assert np.isfinite(float(result.loss))
+    # A float32 scene stays float32.
+    assert ft.Params.create(s32, ft.Free(lambda s: s.model, ft.Rigid)).dtype == np.float32
