@@ -2,7 +2,8 @@
 size of the initial rotation error, for several fitting methods.
 
     python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
-        [--methods lm-soft,lm-anneal,lm-hard,adam,multistart] [--meshes builtin,lmo1,lmo6]
+        [--methods lm-soft,lm-anneal,lm-hard,adam,multistart,multistart24]
+        [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
 
 Each trial (fixed seeds) draws a target pose (a uniformly random rotation, a translation of
@@ -24,6 +25,8 @@ built-in object's size; skipped when absent). Methods:
   sharded multi-start of `fitting.driver.run_batch`; on CPU
   `XLA_FLAGS=--xla_force_host_platform_device_count=N` gives N host devices), one start
   after another on each device; the JSON records the device count.
+* `multistart24`: the same from the 24 rotations of the cube (every rotation lies within 62°
+  of one of them; of the 8 above, within 121°).
 
 Renders per fit: `lm-*` and `multistart` count one render per residual evaluation and one per
 Jacobian column (6) per step; Adam one render and one backward pass (about 3 renders) per
@@ -43,7 +46,7 @@ import time
 import numpy as np
 
 LEVELS = ("15", "30", "60", "90", "uniform")
-METHODS = ("lm-soft", "lm-anneal", "lm-hard", "adam", "multistart")
+METHODS = ("lm-soft", "lm-anneal", "lm-hard", "adam", "multistart", "multistart24")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -136,6 +139,14 @@ def _cube_starts() -> np.ndarray:
                      [0, 0, -h], [f, 0, 0]], np.float64)
 
 
+def _cube_group() -> np.ndarray:
+    """Rotation vectors of the 24 rotations of the cube (scipy's octahedral group): every
+    rotation is within 62° of one of them (8 cube starts: within 121°)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.create_group("O").as_rotvec()
+
+
 def run_trial(scene, target_pose, initial_pose, method: str, size: int):
     """One fit; returns `(success, rotation error °, translation error, renders, seconds)`."""
     import dataclasses
@@ -167,9 +178,10 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
                    schedule=[(s, g, 100) for s, g, _ in anneal],
                    loss=ft.LossConfig(pyramid_levels=3), patience=30, uncertainty=False)
-    elif method == "multistart":
-        starts = np.zeros((8, 6))
-        starts[:, :3] = _cube_starts()
+    elif method in ("multistart", "multistart24"):
+        rotations = _cube_starts() if method == "multistart" else _cube_group()
+        starts = np.zeros((len(rotations), 6))
+        starts[:, :3] = rotations
         r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal,
                    loss=ft.LossConfig(pyramid_levels=3), starts=starts, start_steps=6,
                    **options)
@@ -178,7 +190,8 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
     seconds = time.perf_counter() - start
     deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)
     per_step = 3 if method == "adam" else 7
-    renders = per_step * r.steps + (8 * 6 * 7 if method == "multistart" else 0)
+    starts = {"multistart": 8, "multistart24": 24}.get(method, 0)
+    renders = per_step * r.steps + starts * 6 * 7
     return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds
 
 

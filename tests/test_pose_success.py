@@ -35,6 +35,28 @@ def test_cube_starts_are_distinct_rotations():
     assert min(gaps) > 1.0
 
 
+def test_cube_group_covers_every_rotation_within_62_degrees():
+    """The 24 starts of `multistart24` are the cube's rotations (signed permutation matrices
+    of determinant 1), and every rotation lies within 62° of one of them (the 8 cube starts
+    leave rotations 120° away)."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(ps._cube_group()).as_matrix()
+    assert len(R) == 24
+    np.testing.assert_allclose(np.abs(R).sum(axis=1), 1.0, atol=1e-12)  # one ±1 per row
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    assert len({tuple(np.round(r, 6).ravel()) for r in R}) == 24
+    samples = Rotation.random(3000, random_state=0).as_matrix()
+
+    def nearest(starts):  # the angle to the nearest start: arccos((trace(S^T R) - 1) / 2)
+        tr = np.einsum("sij,nij->ns", starts, samples)
+        return np.degrees(np.arccos(np.clip((tr.max(axis=1) - 1) / 2, -1, 1)))
+
+    assert nearest(R).max() < 62.8  # the octahedral group's covering radius is 62.8°
+    cube8 = Rotation.from_rotvec(ps._cube_starts()).as_matrix()
+    assert nearest(cube8).max() > 110
+
+
 @pytest.mark.slow
 def test_tiny_run_writes_table_json_and_plot(tmp_path):
     code = ps.main(["--trials", "1", "--levels", "15", "--methods", "lm-soft", "--meshes",
