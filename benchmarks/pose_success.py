@@ -311,8 +311,11 @@ def main(argv=None) -> int:
                                      success=bool(ok), rotation_deg=deg,
                                      translation=dist / DIAMETER, renders=renders,
                                      seconds=seconds))
-                _write_outputs(rows, args, levels, methods, list(meshes),
-                               time.perf_counter() - start)  # after every cell: kill-safe
+                    print(f"  {mesh_name} {lv} {method} trial {k + 1}/{args.trials}: "
+                          f"{'success' if ok else 'failure'} ({deg:.1f}°, {seconds:.0f} s)",
+                          file=sys.stderr, flush=True)
+                    _write_outputs(rows, args, levels, methods, list(meshes),
+                                   time.perf_counter() - start)  # every trial: kill-safe
                 rate = np.mean([r["success"] for r in rows[-args.trials:]])
                 print(f"{mesh_name:8s} {lv:>7s} {method:10s} success {100 * rate:5.1f} % "
                       f"({args.trials} trials, median {np.median([r['renders'] for r in rows[-args.trials:]]):.0f} renders, "
