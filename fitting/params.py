@@ -227,7 +227,8 @@ class Params(eqx.Module):
                  priors=()):
         self.tree, self.cameras, self.reparams = tree, tuple(cameras), tuple(reparams)
         self.paths, self.names, self.build = tuple(paths), tuple(names), build
-        self.dtype = np.dtype(build(tree).mesh.vertices.dtype if dtype is None else dtype)
+        self.dtype = np.dtype(_float_dtype(tree, build(tree), self.cameras) if dtype is None
+                              else dtype)
         self.priors = tuple(priors)
 
     @classmethod
