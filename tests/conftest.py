@@ -7,6 +7,15 @@ Compiled programs are shared through JAX's persistent compilation cache in
 it, and a second run of the suite loads instead of compiling; `DIFFRAST_NO_COMPILE_CACHE=1`
 turns it off).
 
+Compile time: on XLA:CPU the suite is almost all compilation. Unless `XLA_FLAGS` already says
+otherwise, the tests compile with XLA's classic fusion emitters
+(`--xla_cpu_use_fusion_emitters=false`; every subprocess inherits it): measured on this
+2-core machine, 35–45 % less compile CPU time per render program and 40 % less wall time for
+test_render + test_fitting_recovery + test_shading from a cold cache (329 → 199 s), at the
+price of up to 2× slower execution of large renders (256², 20k faces), which the tests do
+not run often enough to matter. The library itself leaves the flag alone (its default, the
+new emitters, runs large renders faster); nothing checked depends on it.
+
 Memory maps: XLA:CPU maps a few memory regions per compiled program and Linux allows a process
 `vm.max_map_count` (65,530 by default) of them; a test worker that has compiled thousands of
 programs runs out, and XLA's next compilation segfaults (`backend_compile_and_load`; seen in
@@ -19,6 +28,9 @@ import os
 import pathlib
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAG).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -26,7 +26,9 @@ HERE = pathlib.Path(__file__).resolve().parent
 def _run_check(what: str, tmp_path) -> dict:
     out = tmp_path / f"{what}.npz"
     env = dict(os.environ, PYTHONPATH=str(HERE.parent), JAX_PLATFORMS="cpu")
-    env.pop("XLA_FLAGS", None)
+    # The check sets its own device count; other flags (conftest's compile flag) are kept.
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
+                                if "xla_force_host_platform_device_count" not in f)
     proc = subprocess.run([sys.executable, str(HERE / "sharding_check.py"), what, str(out)],
                           env=env, capture_output=True, text=True, timeout=1500)
     assert proc.returncode == 0, proc.stderr[-4000:]
