@@ -35,7 +35,7 @@ from ._numerics import ramp, safe_divide, safe_normalize
 from ._scan import chunk_starts, chunked, scan, skip_unused
 from .coverage import SoftCoverage
 from .fragments import make_fragments
-from .raster import Slots, Triangles, pixel_centres
+from .raster import Slots, Triangles, pixel_centres, pixel_grid
 from .surface import Surface, shade
 from .visibility import Packed
 
@@ -46,7 +46,7 @@ def hard_blend(tris: Triangles, winner: Int[Array, " P"], surface: Surface, mate
     num_tris = tris.valid.shape[0]
     covered = winner < num_tris
     tri = jnp.minimum(winner, num_tris - 1)
-    rows, cols = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
+    rows, cols = pixel_grid(width, height)
     px, py = pixel_centres(rows, cols, height, tris.area2.dtype)
     frags = make_fragments(tris, tri, px, py, covered, clamp_outside=False)
     rgb, normal, depth = shade(surface, frags, material, lights)

@@ -33,7 +33,7 @@ from .capacity import radius_px
 from .checks import traced_checks, traced_checks_mode
 from .fragments import gather_triangle, make_fragments
 from .parts import material_rows
-from .raster import expand_fragments, pixel_bounds, pixel_centres
+from .raster import expand_fragments, pixel_bounds, pixel_centres, pixel_grid
 from .render import OVERFLOW_MESSAGE, RenderSettings, Scene, prepare_call
 from .shading import Material, as_viewer, illuminate_vec
 from .surface import fragment_material, phong_inputs, prepare_surface
@@ -104,7 +104,7 @@ def _gbuffer(scene: Scene, settings: RenderSettings, capacity: int, chunk: int,
         winner = zbuffer(tris, slots, width, height, chunk)
         num_tris = tris.valid.shape[0]
         covered = winner < num_tris
-        rows, cols = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
+        rows, cols = pixel_grid(width, height)
         px, py = pixel_centres(rows, cols, height, tris.area2.dtype)
         frags = make_fragments(tris, jnp.minimum(winner, num_tris - 1), px, py, covered,
                                clamp_outside=False)

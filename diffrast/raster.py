@@ -244,6 +244,16 @@ def expand_fragments(bounds: Bounds, width: int, height: int, capacity: int) -> 
                  overflow=needed > capacity)
 
 
+def pixel_grid(width: int, height: int) -> tuple[Int[Array, " P"], Int[Array, " P"]]:
+    """`(row, col)` of every image pixel in image order (`P = W·H`, row-major), built by
+    broadcasting, not by dividing a flat index: the integer division, fused into every
+    consumer of the pixel centres, was ~1,500 of the hard render gradient's 27,000 HLO
+    instructions."""
+    rows = jnp.broadcast_to(jnp.arange(height, dtype=jnp.int32)[:, None], (height, width))
+    cols = jnp.broadcast_to(jnp.arange(width, dtype=jnp.int32)[None, :], (height, width))
+    return rows.reshape(-1), cols.reshape(-1)
+
+
 def pixel_centres(row: Int[Array, " N"], col: Int[Array, " N"], height: int, dtype):
     """Window coordinates `(x, y)` of image pixels `(row, col)`: `(col + 0.5, H − row − 0.5)`.
     """

@@ -62,13 +62,16 @@ def zbuffer(tris: Triangles, slots: Slots, width: int, height: int, chunk: int
         (tri, _, _, pixel, _), key = x
         best = (key < jnp.inf) & (key == zbuf.at[pixel].get(mode="fill", fill_value=-jnp.inf))
         # Depth ties go to the face drawn first: order by (face, sub-triangle), not by slot.
-        sub, face = jnp.divmod(tri, num_faces)
+        # tri is in [0, 2F): no division (jnp.divmod's sign fix-ups, fused into every
+        # consumer, were ~1,200 HLO instructions of a small render's gradient).
+        sub = (tri >= num_faces).astype(jnp.int32)
+        face = tri - sub * num_faces
         order = jnp.where(best, 2 * face + sub, num_tris)
         return win.at[pixel].min(order, mode="drop"), None
 
     win0 = jnp.full((num_pixels,), num_tris, jnp.int32)
     order, _ = scan(skip_unused(pass_winner, slots.used), win0, (starts, (xs, keys)))
-    face, sub = jnp.divmod(order, 2)
+    face, sub = order >> 1, order & 1  # order = 2·face + sub >= 0
     return jnp.where(order < num_tris, sub * num_faces + face, num_tris)
 
 
