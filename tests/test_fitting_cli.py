@@ -93,13 +93,16 @@ def test_unidentifiable_parameters_are_reported_on_stderr_and_in_result_json(tmp
 
 @pytest.mark.slow
 def test_fit_writes_the_pose_back_into_transform(files, tmp_path):
+    # With a pose prior (MAP): its residuals enter the fit, result.json records it.
     out = tmp_path / "pose"
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
-                     "--free", "pose.translation", "--steps", "1", "--mode", "hard", "-o",
-                     str(out)])
+                     "--free", "pose.translation", "--steps", "1", "--mode", "hard",
+                     "--prior-pose", "5,0.1", "--noise", "0.02", "-o", str(out)])
     fitted = sf.load_scene_file(out / "fitted.toml")
     result = json.loads((out / "result.json").read_text())
     assert code == 3 and result["stopped"] == "max_steps"  # one step: written, not converged
+    assert result["prior"] == {"pose": {"rotation_deg": 5.0, "translation": 0.1},
+                               "noise": 0.02}
     assert list(fitted.transform.translation) == pytest.approx(
         result["parameters"]["model.translation"]["value"], abs=1e-6)
     assert fitted.transform.scale == pytest.approx((1.0, 1.0, 1.0))
@@ -159,6 +162,14 @@ def test_size_mismatch_is_a_usage_error(files, tmp_path, capsys):
     (["--free", "material", "--display-gamma", "-2.2"], "argument --display-gamma"),
     (["--free", "material", "--silhouette-weight", "-1"], "argument --silhouette-weight: "
                                                            "must be a finite number >= 0"),
+    (["--free", "pose", "--prior-pose", "10", "--noise", "0.02"],
+     "argument --prior-pose: expected DEG,UNITS"),
+    (["--free", "pose", "--prior-pose", "10,0", "--noise", "0.02"], "argument --prior-pose"),
+    (["--free", "pose", "--prior-pose", "10,0.1", "--noise", "-1"], "argument --noise"),
+    (["--free", "pose", "--prior-pose", "10,0.1"], "--prior-pose needs --noise S"),
+    (["--free", "pose", "--noise", "0.02"], "give --prior-pose DEG,UNITS too"),
+    (["--free", "material", "--prior-pose", "10,0.1", "--noise", "0.02"],
+     "--prior-pose needs the pose free"),
 ])
 def test_bad_arguments_are_usage_errors(files, tmp_path, capsys, args, message):
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
@@ -205,6 +216,39 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
     capsys.readouterr()
     assert (seen["rtol"], seen["atol"], seen["min_improvement"]) == (1e-6, 1e-8, 1e-5)
     assert seen["silhouette_weight"] == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("free, sigma", [
+    ("pose,material", [np.radians(5) / 0.02] * 3 + [0.1 / 0.02] * 3),
+    ("pose.rotation", [np.radians(5) / 0.02] * 3),
+    ("pose.translation", [0.1 / 0.02] * 3),
+])
+def test_prior_pose_reaches_the_fit_as_a_prior_on_the_pose(files, tmp_path, monkeypatch,
+                                                           free, sigma):
+    import fitting as ft
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_fit(scene, targets, free, solver, **kw):
+        seen["free"] = free
+        raise Stop("stop here")
+
+    monkeypatch.setattr(ft, "fit", fake_fit)
+    code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+                     "--free", free, "--prior-pose", "5,0.1", "--noise", "0.02", "-o",
+                     str(tmp_path / "o")])
+    assert code == 1
+    pose = [f for f in seen["free"] if f.kind is ft.Rigid]
+    assert len(pose) == 1 and pose[0].prior is not None and pose[0].prior.mean is None
+    np.testing.assert_allclose(pose[0].prior.sigma, sigma, rtol=1e-12)
+    assert dict(pose[0].options)["mode"] == {"pose,material": "full"}.get(
+        free, free.split(".")[-1])
+    others = [f for f in seen["free"] if f.kind is not ft.Rigid]
+    assert all(f.prior is None for f in others) and len(others) == (4 if "material" in free
+                                                                    else 0)
 
 
 def test_missing_target_and_camera_files(files, tmp_path, capsys):

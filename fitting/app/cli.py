@@ -9,7 +9,8 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
 [--starts K] [--patience N] [--min-improvement F] [--rtol R] [--atol A]
 [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L] [--robust l2|huber|cauchy]
-[--silhouette-weight W] [--display-exposure E|auto] [--display-gamma G] -o OUTDIR`
+[--silhouette-weight W] [--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto]
+[--display-gamma G] -o OUTDIR`
 
 The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG, RGB or RGBA
 (alpha = mask, which adds silhouette residuals of weight `--silhouette-weight`); with
@@ -20,6 +21,16 @@ auto` fits in soft mode when the pose or the camera is free (silhouettes need it
 scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
 perturbations from `--seed`) together, spread over every visible device
 (`fitting.driver.run_batch`; one after another on each), and keeps the best.
+
+Prior (MAP): `--prior-pose DEG,UNITS --noise S` adds a Gaussian prior on the free pose,
+centred on the scene file's pose (`fitting.Prior` on the `Rigid` leaf): `DEG` the standard
+deviation of each rotation-vector coordinate in degrees, `UNITS` that of each translation
+coordinate in scene units, and `S` the standard deviation of the targets' noise in colour
+units ([0, 1]), which weighs the prior against the image residuals (the prior residuals are
+`deviation / (σ / S)`). What a tracker's prediction or a detector's pose with a known
+uncertainty gives; on real photos a silhouette barely constrains depth, and the prior keeps
+it (`examples/lmo_pose.py`). `--free pose.rotation` / `pose.translation` use the one
+matching value.
 
 Stopping: at most `--steps`; the solver's Cauchy test with `--rtol`/`--atol` (`converged`);
 `--patience` steps without a relative improvement of `--min-improvement` (`plateau`).
@@ -125,6 +136,13 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--silhouette-weight", type=_non_negative, default=0.1, metavar="W",
                    help="weight of the silhouette residuals (alpha - mask) of RGBA targets, "
                         ">= 0; 0 uses the alpha channel as a mask only (0.1)")
+    p.add_argument("--prior-pose", type=_prior_pose, default=None, metavar="DEG,UNITS",
+                   help="MAP: a Gaussian prior on the free pose, centred on the scene file's "
+                        "pose, with standard deviations DEG degrees per rotation coordinate "
+                        "and UNITS scene units per translation coordinate; needs --noise")
+    p.add_argument("--noise", type=positive_float, default=None, metavar="S",
+                   help="standard deviation of the targets' noise in colour units [0, 1]: "
+                        "the weight of --prior-pose against the image residuals")
     p.add_argument("--learning-rate", type=positive_float, default=0.02, metavar="LR",
                    help="adam's learning rate (0.02)")
     p.add_argument("--display-exposure", type=_exposure, default=None, metavar="E|auto",
@@ -151,6 +169,44 @@ def _display_settings(args, targets) -> tuple[float | str, float]:
         "auto" if linear else 1.0)
     gamma = args.display_gamma if args.display_gamma is not None else (2.2 if linear else 1.0)
     return exposure, gamma
+
+
+def _prior_pose(text: str) -> tuple[float, float]:
+    """argparse `type=`: `DEG,UNITS`, two finite numbers > 0."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected DEG,UNITS (two numbers > 0, e.g. 10,0.01), "
+                                         f"got {text!r}")
+    return positive_float(parts[0]), positive_float(parts[1])
+
+
+def _with_pose_prior(free: list, prior_pose, noise) -> list:
+    """`free` with a `fitting.Prior` on its `Rigid` (pose) selection from `--prior-pose
+    DEG,UNITS` and `--noise S` (see the module docstring); `free` unchanged when neither is
+    given. Raises UsageError when one is given without the other or the pose is not free."""
+    if prior_pose is None and noise is None:
+        return free
+    if prior_pose is None:
+        raise UsageError("--noise weighs --prior-pose against the image residuals; give "
+                         "--prior-pose DEG,UNITS too (or leave --noise out)")
+    if noise is None:
+        raise UsageError("--prior-pose needs --noise S, the standard deviation of the "
+                         "targets' noise in colour units [0, 1] (e.g. 0.02)")
+    poses = [k for k, f in enumerate(free) if f.kind is ft.Rigid]
+    if not poses:
+        raise UsageError("--prior-pose needs the pose free (--free pose, pose.rotation or "
+                         "pose.translation)")
+    k = poses[0]
+    f = free[k]
+    options = dict(f.options)
+    degrees, units = prior_pose
+    rotation = np.full(3, math.radians(degrees))
+    translation = np.full(3, units)
+    sigma = {"full": np.r_[rotation, translation], "rotation": rotation,
+             "translation": translation}[options.get("mode", "full")] / noise
+    prior = ft.Prior(sigma)  # mean None: the initial (scene file's) pose
+    return [*free[:k], ft.Free(f.where, f.kind, label=f.label, prior=prior, **options),
+            *free[k + 1:]]
 
 
 def _non_negative(text: str) -> float:
@@ -251,11 +307,15 @@ def run_fit(args: argparse.Namespace) -> int:
     try:
         scene, settings = scene_from_spec(spec)
         scene, free = parse_free(args.free, scene)
+        free = _with_pose_prior(free, args.prior_pose, args.noise)
         views = [camera_from_spec(c) for c in cameras] if args.camera else [None] * len(targets)
         with _recording() as noted:
             params = ft.Params.create(scene, free, cameras=views)
     except sf.SceneFileError as e:
         _error(f"{args.scene}: {e}")
+        return 2
+    except UsageError as e:
+        _error(str(e))
         return 2
     except ValueError as e:
         _error(str(e))
@@ -300,6 +360,10 @@ def run_fit(args: argparse.Namespace) -> int:
                                               "min_improvement": args.min_improvement,
                                               "rtol": args.rtol, "atol": args.atol},
                                  "converged": result.converged,
+                                 "prior": None if args.prior_pose is None else {
+                                     "pose": {"rotation_deg": args.prior_pose[0],
+                                              "translation": args.prior_pose[1]},
+                                     "noise": args.noise},
                                  "command_line": [PROG, *getattr(args, "argv", sys.argv[1:])],
                                  "versions": _versions(),
                                  "command_wall_time_s": time.perf_counter() - start})
