@@ -202,3 +202,24 @@ def test_throughput_tiny_measurement_and_table():
     assert lines[0].startswith("| what | batch | 1 device: per s (compile s) | 2 devices:")
     assert lines[2].startswith("| renders | 3 |") and lines[2].endswith("| 2.00× |")
     assert lines[3].startswith("| fits | 3 | 0.5 (2.0) | – |")  # not measured on 2 devices
+
+
+@pytest.mark.slow
+def test_compile_cost_measures_one_case_and_refuses_bad_cases(tmp_path, capsys):
+    from benchmarks import compile_cost
+
+    flags = "--xla_cpu_use_fusion_emitters=false"
+    assert compile_cost.main(["--cases", "hard:8:0", f"--flags={flags}", "--repeats", "1",
+                              "-o", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "compile_cost.json").read_text())
+    (row,) = report["rows"]
+    assert "error" not in row, row
+    assert (row["case"], row["flags"], row["faces"]) == ("hard:8:0", flags, 20)
+    assert row["compile_s"] > 0 and row["compile_cpu_s"] > 0 and row["run_ms"] > 0
+    assert row["hlo_instructions"] > row["fusions"] > 0
+    assert "| hard:8:0 | 20 |" in (tmp_path / "compile_cost.md").read_text()
+    for bad in ("hard:8", "flat:8:0", "hard:4:0", "hard:8:0:f16", "hard:x:0"):
+        with pytest.raises(SystemExit) as exit_:
+            compile_cost.main(["--cases", bad, "-o", str(tmp_path)])
+        assert exit_.value.code == 2
+        assert "argument --cases" in capsys.readouterr().err
