@@ -12,8 +12,8 @@ otherwise, the tests compile with XLA's classic fusion emitters
 (`--xla_cpu_use_fusion_emitters=false`; every subprocess inherits it): measured on this
 2-core machine, 35–45 % less compile CPU time per render program and 40 % less wall time for
 test_render + test_fitting_recovery + test_shading from a cold cache (329 → 199 s), at the
-price of up to 2× slower execution of large renders (256², 20k faces), which the tests do
-not run often enough to matter. The library itself leaves the flag alone (its default, the
+price of 1.0–2.5× slower execution (`python -m benchmarks.compile_cost`,
+benchmarks/analysis.md), which the tests do not run often enough to matter. The library itself leaves the flag alone (its default, the
 new emitters, runs large renders faster); nothing checked depends on it.
 
 Memory maps: XLA:CPU maps a few memory regions per compiled program and Linux allows a process
