@@ -16,6 +16,14 @@ price of 1.0–2.5× slower execution (`python -m benchmarks.compile_cost`,
 benchmarks/analysis.md), which the tests do not run often enough to matter. The library itself leaves the flag alone (its default, the
 new emitters, runs large renders faster); nothing checked depends on it.
 
+The fast subset (`python -m pytest -q -m "not slow"`, README): the modules in `FAST_MODULES`,
+unit tests of the transforms, cameras, meshes, clipping, rotations, scene files, the bad-input
+table, Lie groups, losses and the scene graph, which compile small programs only. Every test
+of the other modules (renders, fits, examples, benchmarks, subprocess checks: nearly all of
+the suite's compile time) is marked `slow` here, as are the `@pytest.mark.slow` tests inside
+the fast modules. Measured cold on this 2-core machine (2026-12-22): these 15 modules'
+441 fast tests take 172 s on one worker, about 90 s with the default two. CI runs everything.
+
 Memory maps: XLA:CPU maps a few memory regions per compiled program and Linux allows a process
 `vm.max_map_count` (65,530 by default) of them; a test worker that has compiled thousands of
 programs runs out, and XLA's next compilation segfaults (`backend_compile_and_load`; seen in
@@ -69,6 +77,22 @@ def pytest_runtest_teardown(item, nextitem):
 
         jax.clear_caches()
         gc.collect()
+
+
+FAST_MODULES = frozenset({
+    "test_bad_input.py", "test_camera.py", "test_clip.py", "test_io.py", "test_mesh.py",
+    "test_matrix_stack.py", "test_primitives.py", "test_rotations.py", "test_scene_file.py",
+    "test_scene_file_errors.py", "test_transforms.py", "test_fitting_lie.py",
+    "test_fitting_losses.py", "test_scene_graph.py", "test_layers.py",
+})
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark `slow` every test outside `FAST_MODULES` (see the module docstring)."""
+    slow = pytest.mark.slow
+    for item in items:
+        if item.path.name not in FAST_MODULES:
+            item.add_marker(slow)
 
 
 SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"
