@@ -13,8 +13,9 @@ otherwise, the tests compile with XLA's classic fusion emitters
 2-core machine, 35–45 % less compile CPU time per render program and 40 % less wall time for
 test_render + test_fitting_recovery + test_shading from a cold cache (329 → 199 s), at the
 price of 1.0–2.5× slower execution (`python -m benchmarks.compile_cost`,
-benchmarks/analysis.md), which the tests do not run often enough to matter. The library itself leaves the flag alone (its default, the
-new emitters, runs large renders faster); nothing checked depends on it.
+benchmarks/analysis.md), which the tests do not run often enough to matter. The library
+itself leaves the flag alone (its default, the new emitters, runs large renders faster);
+nothing checked depends on it.
 
 The fast subset (`python -m pytest -q -m "not slow"`, README): the modules in `FAST_MODULES`,
 unit tests of the transforms, cameras, meshes, clipping, rotations, scene files, the bad-input
