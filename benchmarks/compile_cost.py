@@ -40,6 +40,7 @@ def _one(mode: str, size: int, subdiv: int, f64: bool, repeats: int) -> dict:
     if f64:
         jax.config.update("jax_enable_x64", True)
     import diffrast as dr
+    from benchmarks import harness
     from diffrast.checks import traced_checks
     from diffrast.render import _render_stages, prepare_call
 
@@ -67,19 +68,12 @@ def _one(mode: str, size: int, subdiv: int, f64: bool, repeats: int) -> dict:
             out = _render_stages(eqx.combine(p, static), settings, capacity, chunk)
         return jnp.sum(out.rgb ** 2) + jnp.sum(out.alpha)
 
-    lowered = jax.jit(jax.value_and_grad(loss)).lower(params)
-    wall, cpu = time.perf_counter(), time.process_time()
-    compiled = lowered.compile()
-    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    jax.block_until_ready(compiled(params))
-    runs = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(compiled(params))
-        runs.append(time.perf_counter() - t)
+    compiled, times = harness.compile_fn(jax.value_and_grad(loss), (params,))
+    runs, _ = harness.time_compiled(compiled, (params,), repeats)
     hlo = compiled.as_text()
     instructions = sum(1 for line in hlo.splitlines() if " = " in line)
-    return {"compile_s": wall, "compile_cpu_s": cpu, "run_ms": 1e3 * min(runs),
+    return {"compile_s": times["xla_compile_s"], "compile_cpu_s": times["xla_compile_cpu_s"],
+            "run_ms": 1e3 * runs["min_s"],
             "hlo_instructions": instructions, "fusions": len(re.findall(r" fusion\(", hlo)),
             "faces": int(mesh.num_faces)}
 

@@ -88,12 +88,16 @@ def memory_of(compiled) -> dict:
 
 
 def compile_fn(fn, args) -> tuple:
+    """`(compiled, times)`: `jit(fn)` lowered and compiled for `args`; wall seconds of both
+    (`compile_s`), of lowering and of XLA's compile, and the CPU seconds of XLA's compile
+    (every thread of the process)."""
     t0 = time.perf_counter()
     lowered = jax.jit(fn).lower(*args)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     compiled = lowered.compile()
-    t2 = time.perf_counter()
-    return compiled, {"compile_s": t2 - t0, "lower_s": t1 - t0, "xla_compile_s": t2 - t1}
+    t2, c2 = time.perf_counter(), time.process_time()
+    return compiled, {"compile_s": t2 - t0, "lower_s": t1 - t0, "xla_compile_s": t2 - t1,
+                      "xla_compile_cpu_s": c2 - c1}
 
 
 def time_compiled(compiled, args, repeats: int) -> tuple[dict, object]:

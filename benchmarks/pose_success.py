@@ -237,8 +237,10 @@ def _plot(rows, levels, methods, meshes, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def _write_outputs(rows, args, levels, methods, meshes, seconds) -> list[str]:
-    """Write the table, JSON and plot of the rows so far; returns the table's lines."""
+def _write_outputs(rows, args, levels, methods, meshes, seconds, plot: bool = True
+                   ) -> list[str]:
+    """Write the table, JSON and (with `plot`) the plot of the rows so far; returns the
+    table's lines."""
     out = pathlib.Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     table = ["| mesh | method | " + " | ".join(f"{lv}°" if lv != "uniform" else "uniform"
@@ -264,7 +266,8 @@ def _write_outputs(rows, args, levels, methods, meshes, seconds) -> list[str]:
          "methods": methods, "meshes": meshes, "rows": rows, "seconds": seconds,
          "devices": _devices()},
         indent=2) + "\n")
-    _plot(rows, levels, methods, meshes, out / "pose_success.png")
+    if plot:
+        _plot(rows, levels, methods, meshes, out / "pose_success.png")
     return table
 
 
@@ -314,8 +317,9 @@ def main(argv=None) -> int:
                     print(f"  {mesh_name} {lv} {method} trial {k + 1}/{args.trials}: "
                           f"{'success' if ok else 'failure'} ({deg:.1f}°, {seconds:.0f} s)",
                           file=sys.stderr, flush=True)
+                    # Every trial's row is kept on disk (kill-safe); the plot once per cell.
                     _write_outputs(rows, args, levels, methods, list(meshes),
-                                   time.perf_counter() - start)  # every trial: kill-safe
+                                   time.perf_counter() - start, plot=k + 1 == args.trials)
                 rate = np.mean([r["success"] for r in rows[-args.trials:]])
                 print(f"{mesh_name:8s} {lv:>7s} {method:10s} success {100 * rate:5.1f} % "
                       f"({args.trials} trials, median {np.median([r['renders'] for r in rows[-args.trials:]]):.0f} renders, "

@@ -314,10 +314,7 @@ def run_fit(args: argparse.Namespace) -> int:
     except sf.SceneFileError as e:
         _error(f"{args.scene}: {e}")
         return 2
-    except UsageError as e:
-        _error(str(e))
-        return 2
-    except ValueError as e:
+    except (UsageError, ValueError) as e:
         _error(str(e))
         return 2
     geometric = params.geometric
