@@ -13,7 +13,9 @@ random axis (or a uniformly random rotation for `uniform`) and moved by 5 % of t
 in a random direction. Success: rotation error < 1° and translation error < 1 % of the
 diameter. Meshes: `builtin` (diffrast's asymmetric default object), `lmoN` (the scanned
 vertex-coloured LM-O mesh N from `../shared/datasets/lmo_scene2_subset`, scaled to the
-built-in object's size; skipped when absent). Methods:
+built-in object's size; skipped when absent), `lmoN@F` (that scan decimated to F faces, its
+vertex colours carried over from the nearest scan vertex: the annealed and multi-start
+methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow). Methods:
 
 * `lm-soft`: Levenberg–Marquardt, soft renderer at σ = 1e-4, γ = 1e-3, 40 steps;
 * `lm-anneal`: the same with σ annealed 3e-3 → 3e-4 → 1e-4 and a 3-level pyramid;
@@ -83,24 +85,42 @@ def _unit(rng) -> np.ndarray:
 
 
 def mesh(name: str):
-    """A mesh of diameter `DIAMETER` centred at the origin (None when its data is absent)."""
+    """A mesh of diameter `DIAMETER` centred at the origin (None when its data is absent).
+
+    `lmoN@F` is the scan decimated to `F` faces (quadric error metric, through trimesh and
+    fast-simplification, as `examples/lmo_pose.py` does), each new vertex taking the colour
+    of the nearest vertex of the scan and vertex normals recomputed from the faces."""
     import jax.numpy as jnp
 
     import diffrast as dr
 
     if name == "builtin":
         return dr.default_object(dtype=_dtype())
-    if not name.startswith("lmo"):
-        raise ValueError(f"--meshes: unknown mesh {name!r} (builtin or lmoN)")
-    path = DATA / "models" / f"obj_{int(name[3:]):06d}.ply"
+    base, at, faces = name.partition("@")
+    if not base.startswith("lmo") or not base[3:].isdigit() or (
+            at and not (faces.isdigit() and int(faces) >= 4)):
+        raise ValueError(f"--meshes: unknown mesh {name!r} (builtin, lmoN or lmoN@FACES)")
+    path = DATA / "models" / f"obj_{int(base[3:]):06d}.ply"
     if not path.is_file():
         return None
     m = dr.load_mesh(path)
     v = np.asarray(m.vertices, np.float64)
+    f = np.asarray(m.faces)
+    normals, colors = m.normals, m.colors
+    if faces and int(faces) < len(f):
+        import scipy.spatial
+        import trimesh
+
+        small = trimesh.Trimesh(v, f, process=False).simplify_quadric_decimation(
+            face_count=int(faces))
+        nearest = scipy.spatial.cKDTree(v).query(np.asarray(small.vertices))[1]
+        colors = None if colors is None else np.asarray(colors)[nearest]
+        v, f, normals = np.asarray(small.vertices, np.float64), np.asarray(small.faces), None
     v = v - (v.max(0) + v.min(0)) / 2
     v = v * (DIAMETER / 2 / np.linalg.norm(v, axis=1).max())
     cast = lambda a: None if a is None else jnp.asarray(a, _dtype())  # noqa: E731
-    return dr.Mesh(cast(v), m.faces, normals=cast(m.normals), colors=cast(m.colors))
+    out = dr.Mesh(cast(v), f, normals=cast(normals), colors=cast(colors))
+    return out.with_vertex_normals() if normals is None else out
 
 
 def scene_for(m, size: int):
@@ -276,7 +296,7 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=50, help="trials per level (50)")
     p.add_argument("--levels", default=",".join(LEVELS), help="rotation levels (degrees, uniform)")
     p.add_argument("--methods", default=",".join(METHODS), help=f"methods ({', '.join(METHODS)})")
-    p.add_argument("--meshes", default="builtin,lmo1,lmo6", help="meshes (builtin, lmoN)")
+    p.add_argument("--meshes", default="builtin,lmo1,lmo6", help="meshes (builtin, lmoN, lmoN@FACES)")
     p.add_argument("--size", type=int, default=64, help="image size in pixels (64)")
     p.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
     p.add_argument("-o", "--output", default="benchmarks/pose_success", help="output folder")
@@ -294,7 +314,10 @@ def main(argv=None) -> int:
     dr.enable_compile_cache()
     meshes = {}
     for name in args.meshes.split(","):
-        m = mesh(name)
+        try:
+            m = mesh(name)
+        except ValueError as e:
+            p.error(str(e))
         if m is None:
             print(f"pose_success: {name} skipped (no data in {DATA})", file=sys.stderr)
         else:

@@ -68,3 +68,29 @@ def test_tiny_run_writes_table_json_and_plot(tmp_path):
     assert isinstance(row["success"], bool)
     assert "| builtin | lm-soft |" in (tmp_path / "pose_success.md").read_text()
     assert (tmp_path / "pose_success.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("name", ["lmo", "lmox", "lmo1@", "lmo1@3", "lmo1@many", "cube"])
+def test_bad_mesh_names_are_refused(name, capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        ps.main(["--trials", "0", "--meshes", name, "-o", str(tmp_path)])
+    assert e.value.code == 2
+    assert "--meshes" in capsys.readouterr().err
+
+
+def test_decimated_lmo_mesh_keeps_size_and_colours():
+    """`lmo1@2000`: the ape decimated to 2,000 faces, centred, of the benchmark's diameter,
+    its colours those of the nearest scan vertex (so in the scan's range) and unit normals."""
+    full = ps.mesh("lmo1")
+    if full is None:
+        pytest.skip(f"LM-O data absent ({ps.DATA})")
+    small = ps.mesh("lmo1@2000")
+    v = np.asarray(small.vertices, np.float64)
+    assert abs(len(small.faces) - 2000) <= 20 and len(full.faces) > 10000
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1).max(), ps.DIAMETER / 2, rtol=1e-5)
+    np.testing.assert_allclose((v.max(0) + v.min(0)) / 2, 0.0, atol=1e-6)
+    c, c_full = np.asarray(small.colors), np.asarray(full.colors)
+    assert c.shape == v.shape and c.min() >= c_full.min() and c.max() <= c_full.max()
+    np.testing.assert_allclose(c.mean(0), c_full.mean(0), atol=0.05)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(small.normals), axis=1), 1.0,
+                               rtol=1e-5)
