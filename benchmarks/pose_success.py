@@ -296,7 +296,8 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=50, help="trials per level (50)")
     p.add_argument("--levels", default=",".join(LEVELS), help="rotation levels (degrees, uniform)")
     p.add_argument("--methods", default=",".join(METHODS), help=f"methods ({', '.join(METHODS)})")
-    p.add_argument("--meshes", default="builtin,lmo1,lmo6", help="meshes (builtin, lmoN, lmoN@FACES)")
+    p.add_argument("--meshes", default="builtin,lmo1,lmo6",
+                   help="meshes (builtin, lmoN, lmoN@FACES)")
     p.add_argument("--size", type=int, default=64, help="image size in pixels (64)")
     p.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
     p.add_argument("-o", "--output", default="benchmarks/pose_success", help="output folder")
