@@ -2,7 +2,7 @@
 size of the initial rotation error, for several fitting methods.
 
     python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
-        [--methods lm-soft,lm-anneal,lm-hard,adam,multistart,multistart24]
+        [--methods lm-soft,lm-anneal,lm-sigma,lm-pyramid,lm-hard,adam,multistart,multistart24]
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
 
@@ -19,6 +19,8 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
 
 * `lm-soft`: Levenberg–Marquardt, soft renderer at σ = 1e-4, γ = 1e-3, 40 steps;
 * `lm-anneal`: the same with σ annealed 3e-3 → 3e-4 → 1e-4 and a 3-level pyramid;
+* `lm-sigma`: the σ annealing alone (no pyramid); `lm-pyramid`: the pyramid alone (σ = 1e-4,
+  40 steps) — the two halves of `lm-anneal`, to tell which one widens the basin;
 * `lm-hard`: Levenberg–Marquardt on the hard renderer (shading gradients only);
 * `adam`: Adam (optax, learning rate 0.02), soft as `lm-anneal`, 300 steps;
 * `multistart`: `lm-anneal` from 8 starts (the initial rotation composed with the identity
@@ -48,7 +50,8 @@ import time
 import numpy as np
 
 LEVELS = ("15", "30", "60", "90", "uniform")
-METHODS = ("lm-soft", "lm-anneal", "lm-hard", "adam", "multistart", "multistart24")
+METHODS = ("lm-soft", "lm-anneal", "lm-sigma", "lm-pyramid", "lm-hard", "adam", "multistart",
+           "multistart24")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -190,6 +193,11 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         r = ft.fit(initial, [target], free, lm, settings=soft, steps=40, **options)
     elif method == "lm-anneal":
         r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal,
+                   loss=ft.LossConfig(pyramid_levels=3), **options)
+    elif method == "lm-sigma":
+        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, **options)
+    elif method == "lm-pyramid":
+        r = ft.fit(initial, [target], free, lm, settings=soft, steps=40,
                    loss=ft.LossConfig(pyramid_levels=3), **options)
     elif method == "lm-hard":
         r = ft.fit(initial, [target], free, lm, settings=dr.RenderSettings(mode="hard"),

@@ -94,3 +94,38 @@ def test_decimated_lmo_mesh_keeps_size_and_colours():
     np.testing.assert_allclose(c.mean(0), c_full.mean(0), atol=0.05)
     np.testing.assert_allclose(np.linalg.norm(np.asarray(small.normals), axis=1), 1.0,
                                rtol=1e-5)
+
+
+def test_each_method_fits_as_documented(monkeypatch):
+    """`run_trial`'s methods reach `fitting.fit` with their documented configuration (the fit
+    itself stubbed: it returns the target pose after 5 steps): σ annealing and the pyramid
+    where the method says so, the starts of the multi-starts, and the render count."""
+    import dataclasses
+    import types
+
+    calls = {}
+
+    def fake_fit(initial, targets, free, solver, **kw):
+        calls[method] = kw
+        return types.SimpleNamespace(scene=dataclasses.replace(initial, model=target_pose),
+                                     steps=5)
+
+    monkeypatch.setattr(ft, "fit", fake_fit)
+    scene = ps.scene_for(ps.mesh("builtin"), 16)
+    target_pose, initial_pose = ps.trial_poses("30", 0)
+    renders = {}
+    for method in ps.METHODS:
+        ok, deg, dist, renders[method], _ = ps.run_trial(scene, target_pose, initial_pose,
+                                                         method, 16)
+        assert ok and deg < 1e-3 and dist < 1e-6, method
+    with pytest.raises(ValueError, match="unknown method"):
+        ps.run_trial(scene, target_pose, initial_pose, "lm-magic", 16)
+    pyramid = {m: (kw.get("loss") or ft.LossConfig()).pyramid_levels for m, kw in calls.items()}
+    annealed = {m for m, kw in calls.items() if kw.get("schedule")}
+    assert annealed == {"lm-anneal", "lm-sigma", "adam", "multistart", "multistart24"}
+    assert {m for m, n in pyramid.items() if n > 1} == {"lm-anneal", "lm-pyramid", "adam",
+                                                         "multistart", "multistart24"}
+    assert calls["lm-hard"]["settings"].mode == "hard"
+    assert len(calls["multistart"]["starts"]) == 8 and len(calls["multistart24"]["starts"]) == 24
+    assert renders["lm-soft"] == 35 and renders["adam"] == 15
+    assert renders["multistart24"] == 35 + 24 * 6 * 7
