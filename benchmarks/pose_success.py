@@ -32,6 +32,13 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
 * `multistart24`: the same from the 24 rotations of the cube (every rotation lies within 62°
   of one of them; of the 8 above, within 121°).
 
+`METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
+colours compared faded to the background where the coverage is below 1/2, and the target
+formed the same way (`fitting.losses.fade_to_background`). Without it the soft blend's colour
+jumps where a pixel's last, nearly transparent candidate leaves the cut-off radius (the
+background's softmax weight vanishes for γ = 1e-3), a discontinuity of the loss in the pose
+that stalls Levenberg–Marquardt when the target's silhouette is elsewhere.
+
 Renders per fit: `lm-*` and `multistart` count one render per residual evaluation and one per
 Jacobian column (6) per step; Adam one render and one backward pass (about 3 renders) per
 step. Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png` (success
@@ -179,40 +186,47 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
     import diffrast as dr
     import fitting as ft
 
+    method, plus, option = method.partition("+")
+    if plus and option != "fade":
+        raise ValueError(f"unknown method option {option!r} (only +fade)")
+    fade = bool(plus)
     soft = dr.RenderSettings(mode="soft", sigma=1e-4, gamma=1e-3)
     true = dataclasses.replace(scene, model=target_pose)
     out = dr.render(true, soft)
-    target = ft.Target(out.rgb, mask=out.alpha)
+    rgb = ft.losses.fade_to_background(out.rgb, out.alpha, soft.background) if fade else out.rgb
+    target = ft.Target(rgb, mask=out.alpha)
     initial = dataclasses.replace(scene, model=initial_pose)
     free = ft.Free(lambda s: s.model, ft.Rigid)
     anneal = [(3e-3, 3e-2, 12), (3e-4, 3e-3, 12), (1e-4, 1e-3, 16)]
     lm = ft.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8)
     options = dict(patience=4, uncertainty=False)
+    flat, pyramid = ft.LossConfig(fade=fade), ft.LossConfig(pyramid_levels=3, fade=fade)
     start = time.perf_counter()
     if method == "lm-soft":
-        r = ft.fit(initial, [target], free, lm, settings=soft, steps=40, **options)
+        r = ft.fit(initial, [target], free, lm, settings=soft, steps=40, loss=flat,
+                   **options)
     elif method == "lm-anneal":
-        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal,
-                   loss=ft.LossConfig(pyramid_levels=3), **options)
+        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
+                   **options)
     elif method == "lm-sigma":
-        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, **options)
+        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=flat,
+                   **options)
     elif method == "lm-pyramid":
-        r = ft.fit(initial, [target], free, lm, settings=soft, steps=40,
-                   loss=ft.LossConfig(pyramid_levels=3), **options)
+        r = ft.fit(initial, [target], free, lm, settings=soft, steps=40, loss=pyramid,
+                   **options)
     elif method == "lm-hard":
         r = ft.fit(initial, [target], free, lm, settings=dr.RenderSettings(mode="hard"),
-                   steps=40, **options)
+                   steps=40, loss=flat, **options)
     elif method == "adam":
         r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
-                   schedule=[(s, g, 100) for s, g, _ in anneal],
-                   loss=ft.LossConfig(pyramid_levels=3), patience=30, uncertainty=False)
+                   schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
+                   uncertainty=False)
     elif method in ("multistart", "multistart24"):
         rotations = _cube_starts() if method == "multistart" else _cube_group()
         starts = np.zeros((len(rotations), 6))
         starts[:, :3] = rotations
-        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal,
-                   loss=ft.LossConfig(pyramid_levels=3), starts=starts, start_steps=6,
-                   **options)
+        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
+                   starts=starts, start_steps=6, **options)
     else:
         raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
     seconds = time.perf_counter() - start
@@ -316,8 +330,10 @@ def main(argv=None) -> int:
         if lv != "uniform" and not lv.replace(".", "", 1).isdigit():
             p.error(f"--levels: {lv!r} is not a number of degrees or 'uniform'")
     for m in methods:
-        if m not in METHODS:
-            p.error(f"--methods: unknown method {m!r}; choose from {', '.join(METHODS)}")
+        base, plus, option = m.partition("+")
+        if base not in METHODS or (plus and option != "fade"):
+            p.error(f"--methods: unknown method {m!r}; choose from {', '.join(METHODS)} "
+                    "(each optionally with +fade)")
     import diffrast as dr
 
     dr.enable_compile_cache()

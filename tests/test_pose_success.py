@@ -70,12 +70,15 @@ def test_tiny_run_writes_table_json_and_plot(tmp_path):
     assert (tmp_path / "pose_success.png").stat().st_size > 1000
 
 
-@pytest.mark.parametrize("name", ["lmo", "lmox", "lmo1@", "lmo1@3", "lmo1@many", "cube"])
-def test_bad_mesh_names_are_refused(name, capsys, tmp_path):
+@pytest.mark.parametrize(("flag", "value"), [
+    ("--meshes", "lmo"), ("--meshes", "lmox"), ("--meshes", "lmo1@"), ("--meshes", "lmo1@3"),
+    ("--meshes", "lmo1@many"), ("--meshes", "cube"), ("--methods", "lm-soft+blur"),
+    ("--methods", "magic+fade")])
+def test_bad_mesh_and_method_names_are_refused(flag, value, capsys, tmp_path):
     with pytest.raises(SystemExit) as e:
-        ps.main(["--trials", "0", "--meshes", name, "-o", str(tmp_path)])
+        ps.main(["--trials", "0", flag, value, "-o", str(tmp_path)])
     assert e.value.code == 2
-    assert "--meshes" in capsys.readouterr().err
+    assert flag in capsys.readouterr().err
 
 
 def test_decimated_lmo_mesh_keeps_size_and_colours():
@@ -103,10 +106,12 @@ def test_each_method_fits_as_documented(monkeypatch):
     import dataclasses
     import types
 
+    import diffrast as dr
+
     calls = {}
 
     def fake_fit(initial, targets, free, solver, **kw):
-        calls[method] = kw
+        calls[method] = dict(kw, target=targets[0])
         return types.SimpleNamespace(scene=dataclasses.replace(initial, model=target_pose),
                                      steps=5)
 
@@ -114,13 +119,22 @@ def test_each_method_fits_as_documented(monkeypatch):
     scene = ps.scene_for(ps.mesh("builtin"), 16)
     target_pose, initial_pose = ps.trial_poses("30", 0)
     renders = {}
-    for method in ps.METHODS:
+    for method in ps.METHODS + tuple(m + "+fade" for m in ps.METHODS):
         ok, deg, dist, renders[method], _ = ps.run_trial(scene, target_pose, initial_pose,
                                                          method, 16)
         assert ok and deg < 1e-3 and dist < 1e-6, method
-    with pytest.raises(ValueError, match="unknown method"):
-        ps.run_trial(scene, target_pose, initial_pose, "lm-magic", 16)
-    pyramid = {m: (kw.get("loss") or ft.LossConfig()).pyramid_levels for m, kw in calls.items()}
+    for bad in ("lm-magic", "lm-soft+blur"):
+        with pytest.raises(ValueError, match="unknown method"):
+            ps.run_trial(scene, target_pose, initial_pose, bad, 16)
+    # +fade: every loss fades, and so does the target (below half coverage it differs).
+    plain, faded = calls["lm-soft"]["target"], calls["lm-soft+fade"]["target"]
+    np.testing.assert_array_equal(plain.mask, faded.mask)
+    np.testing.assert_allclose(faded.rgb, ft.losses.fade_to_background(
+        plain.rgb, plain.mask, dr.RenderSettings().background), atol=1e-12)
+    assert float(np.abs(np.asarray(faded.rgb) - np.asarray(plain.rgb)).max()) > 1e-3
+    assert all(kw["loss"].fade == m.endswith("+fade") for m, kw in calls.items())
+    calls = {m: kw for m, kw in calls.items() if not m.endswith("+fade")}
+    pyramid = {m: kw["loss"].pyramid_levels for m, kw in calls.items()}
     annealed = {m for m, kw in calls.items() if kw.get("schedule")}
     assert annealed == {"lm-anneal", "lm-sigma", "adam", "multistart", "multistart24"}
     assert {m for m, n in pyramid.items() if n > 1} == {"lm-anneal", "lm-pyramid", "adam",
