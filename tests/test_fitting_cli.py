@@ -198,24 +198,25 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
 
     def fake_fit(scene, targets, free, solver, **kw):
         seen.update(kw, rtol=solver.rtol, atol=solver.atol,
-                    silhouette_weight=float(kw["loss"].silhouette_weight))
+                    silhouette_weight=float(kw["loss"].silhouette_weight),
+                    fade=kw["loss"].fade)
         raise Stop("stop here")
 
     monkeypatch.setattr(ft, "fit", fake_fit)
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      "--free", "material", "--rtol", "1e-3", "--atol", "2e-5",
                      "--min-improvement", "0.01", "--patience", "4",
-                     "--silhouette-weight", "0", "-o", str(tmp_path / "o")])
+                     "--silhouette-weight", "0", "--fade", "-o", str(tmp_path / "o")])
     assert code == 1 and "stop here" in capsys.readouterr().err
     assert (seen["rtol"], seen["atol"]) == (1e-3, 2e-5)
     assert (seen["min_improvement"], seen["patience"]) == (0.01, 4)
-    assert seen["silhouette_weight"] == 0.0
+    assert seen["silhouette_weight"] == 0.0 and seen["fade"] is True
     seen.clear()
     cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
               "--free", "material", "-o", str(tmp_path / "o")])
     capsys.readouterr()
     assert (seen["rtol"], seen["atol"], seen["min_improvement"]) == (1e-6, 1e-8, 1e-5)
-    assert seen["silhouette_weight"] == pytest.approx(0.1)
+    assert seen["silhouette_weight"] == pytest.approx(0.1) and seen["fade"] is False
 
 
 @pytest.mark.parametrize("free, sigma", [

@@ -9,7 +9,7 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
 [--starts K] [--patience N] [--min-improvement F] [--rtol R] [--atol A]
 [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L] [--robust l2|huber|cauchy]
-[--silhouette-weight W] [--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto]
+[--silhouette-weight W] [--fade] [--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto]
 [--display-gamma G] -o OUTDIR`
 
 The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG, RGB or RGBA
@@ -31,6 +31,16 @@ units ([0, 1]), which weighs the prior against the image residuals (the prior re
 uncertainty gives; on real photos a silhouette barely constrains depth, and the prior keeps
 it (`examples/lmo_pose.py`). `--free pose.rotation` / `pose.translation` use the one
 matching value.
+
+Silhouettes: `--fade` compares the render's colours faded to the background where its
+coverage is below 1/2 (`fitting.LossConfig(fade=True)`). In soft mode a pixel otherwise takes
+the colour of its last, nearly transparent candidate until that candidate leaves the cut-off
+radius, then jumps to the background: jumps of the loss in the pose that stall pose fits
+(fading raised one LM start's success from 30° on the decimated LM-O cat from 28 to 56 %,
+`benchmarks/pose_success`).
+Use it when the target shows the scene's background around the object (a photo on that
+background, a hard render); a soft-rendered target must be faded the same way, hence off by
+default.
 
 Stopping: at most `--steps`; the solver's Cauchy test with `--rtol`/`--atol` (`converged`);
 `--patience` steps without a relative improvement of `--min-improvement` (`plateau`).
@@ -136,6 +146,10 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--silhouette-weight", type=_non_negative, default=0.1, metavar="W",
                    help="weight of the silhouette residuals (alpha - mask) of RGBA targets, "
                         ">= 0; 0 uses the alpha channel as a mask only (0.1)")
+    p.add_argument("--fade", action="store_true",
+                   help="compare the render's colours faded to the background where its "
+                        "coverage is below 1/2 (continuous soft silhouettes; the target must "
+                        "show the background there)")
     p.add_argument("--prior-pose", type=_prior_pose, default=None, metavar="DEG,UNITS",
                    help="MAP: a Gaussian prior on the free pose, centred on the scene file's "
                         "pose, with standard deviations DEG degrees per rotation coordinate "
@@ -336,7 +350,8 @@ def run_fit(args: argparse.Namespace) -> int:
         result = ft.fit(scene, [ft.Target(t, camera=v) for t, v in zip(targets, views)],
                         free, solver, settings=settings,
                         loss=ft.LossConfig(pyramid_levels=args.pyramid, robust=args.robust,
-                                           silhouette_weight=args.silhouette_weight),
+                                           silhouette_weight=args.silhouette_weight,
+                                           fade=args.fade),
                         steps=args.steps, seed=args.seed, patience=args.patience,
                         min_improvement=args.min_improvement,
                         starts=args.starts if args.starts > 1 else None)
