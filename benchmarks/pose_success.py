@@ -177,6 +177,15 @@ def _cube_group() -> np.ndarray:
     return Rotation.create_group("O").as_rotvec()
 
 
+def parse_method(method: str) -> tuple[str, bool]:
+    """`METHOD[+fade]` -> `(METHOD, fade)`; a ValueError names an unknown method or option."""
+    base, plus, option = method.partition("+")
+    if base not in METHODS or (plus and option != "fade"):
+        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)} "
+                         "(each optionally with +fade)")
+    return base, bool(plus)
+
+
 def run_trial(scene, target_pose, initial_pose, method: str, size: int):
     """One fit; returns `(success, rotation error °, translation error, renders, seconds)`."""
     import dataclasses
@@ -186,10 +195,7 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
     import diffrast as dr
     import fitting as ft
 
-    method, plus, option = method.partition("+")
-    if plus and option != "fade":
-        raise ValueError(f"unknown method option {option!r} (only +fade)")
-    fade = bool(plus)
+    method, fade = parse_method(method)
     soft = dr.RenderSettings(mode="soft", sigma=1e-4, gamma=1e-3)
     true = dataclasses.replace(scene, model=target_pose)
     out = dr.render(true, soft)
@@ -221,14 +227,12 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
                    schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
                    uncertainty=False)
-    elif method in ("multistart", "multistart24"):
+    else:  # multistart, multistart24 (parse_method refused anything else)
         rotations = _cube_starts() if method == "multistart" else _cube_group()
         starts = np.zeros((len(rotations), 6))
         starts[:, :3] = rotations
         r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
                    starts=starts, start_steps=6, **options)
-    else:
-        raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
     seconds = time.perf_counter() - start
     deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)
     per_step = 3 if method == "adam" else 7
@@ -330,10 +334,10 @@ def main(argv=None) -> int:
         if lv != "uniform" and not lv.replace(".", "", 1).isdigit():
             p.error(f"--levels: {lv!r} is not a number of degrees or 'uniform'")
     for m in methods:
-        base, plus, option = m.partition("+")
-        if base not in METHODS or (plus and option != "fade"):
-            p.error(f"--methods: unknown method {m!r}; choose from {', '.join(METHODS)} "
-                    "(each optionally with +fade)")
+        try:
+            parse_method(m)
+        except ValueError as e:
+            p.error(f"--methods: {e}")
     import diffrast as dr
 
     dr.enable_compile_cache()
