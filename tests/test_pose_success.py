@@ -143,3 +143,22 @@ def test_each_method_fits_as_documented(monkeypatch):
     assert len(calls["multistart"]["starts"]) == 8 and len(calls["multistart24"]["starts"]) == 24
     assert renders["lm-soft"] == 35 and renders["adam"] == 15
     assert renders["multistart24"] == 35 + 24 * 6 * 7
+
+
+def test_loss_jump_probe_compares_the_loss_with_its_linearisation(tmp_path, capsys):
+    """`benchmarks.loss_jump` (the probe behind RESULTS.md's "the loss jumps"): on a tiny
+    built-in trial its smallest step matches the gradient's prediction, it writes its JSON, and
+    an unknown mesh is a one-line usage error."""
+    from benchmarks import loss_jump
+
+    out = tmp_path / "jump.json"
+    assert loss_jump.main(["--mesh", "builtin", "--size", "16", "--seed", "1000",
+                           "-o", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert [row["step"] for row in r["rows"]] == list(loss_jump.STEPS)
+    first = r["rows"][0]
+    assert first["linear"] < 0 and first["change"] == pytest.approx(first["linear"], rel=1e-2)
+    assert len(r["pixels"]) == 4 and "largest gap" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        loss_jump.main(["--mesh", "cube"])
+    assert e.value.code == 2 and "--meshes: unknown mesh" in capsys.readouterr().err
