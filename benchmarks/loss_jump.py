@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import pathlib
 import sys
@@ -55,7 +56,7 @@ def probe(mesh_name: str, level: str, seed: int, fade: bool, size: int) -> dict:
             for s in STEPS]
     # The largest gap between two neighbouring steps, beyond the linear prediction.
     gaps = [abs((b["change"] - a["change"]) - (b["linear"] - a["linear"]))
-            for a, b in zip(rows, rows[1:])]
+            for a, b in itertools.pairwise(rows)]
     k = int(np.argmax(gaps))
     ra, rb = (dr.render(params.scene_at(y0 + rows[i]["step"] * d), soft) for i in (k, k + 1))
     colour = np.abs(np.asarray(ra.rgb) - np.asarray(rb.rgb)).sum(-1)
