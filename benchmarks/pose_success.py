@@ -2,7 +2,8 @@
 size of the initial rotation error, for several fitting methods.
 
     python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
-        [--methods lm-soft,lm-anneal,lm-sigma,lm-pyramid,lm-hard,adam,multistart,multistart24]
+        [--methods lm-soft,lm-anneal,lm-sigma,lm-pyramid,lm-hard,adam,multistart,multistart24,
+                   multistart24-keep3]
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
 
@@ -31,6 +32,9 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
   after another on each device; the JSON records the device count.
 * `multistart24`: the same from the 24 rotations of the cube (every rotation lies within 62°
   of one of them; of the 8 above, within 121°).
+* `multistart24-keep3`: the same, but the 3 best starts after the 6 steps each continue
+  through the whole schedule and the lowest final loss wins (`fitting.fit(keep=3)`): at σ =
+  3e-3 on the coarsest pyramid level a near-symmetric wrong pose can lead after 6 steps.
 
 `METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
 colours compared faded to the background where the coverage is below 1/2, and the target
@@ -39,10 +43,12 @@ jumps where a pixel's last, nearly transparent candidate leaves the cut-off radi
 background's softmax weight vanishes for γ = 1e-3), a discontinuity of the loss in the pose
 that stalls Levenberg–Marquardt when the target's silhouette is elsewhere.
 
-Renders per fit: `lm-*` and `multistart` count one render per residual evaluation and one per
-Jacobian column (6) per step; Adam one render and one backward pass (about 3 renders) per
-step. Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png` (success
-rate against the perturbation), each atomically.
+Renders per fit: `lm-*` and `multistart*` count one render per residual evaluation and one per
+Jacobian column (6) per step (every start's and every finalist's steps); Adam one render and
+one backward pass (about 3 renders) per step. Each trial's row records, for the multi-starts,
+`winner`: the rank, by loss after the first steps, of the start that won (0: the best).
+Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png` (success rate
+against the perturbation), each atomically.
 """
 
 from __future__ import annotations
@@ -58,7 +64,7 @@ import numpy as np
 
 LEVELS = ("15", "30", "60", "90", "uniform")
 METHODS = ("lm-soft", "lm-anneal", "lm-sigma", "lm-pyramid", "lm-hard", "adam", "multistart",
-           "multistart24")
+           "multistart24", "multistart24-keep3")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -187,7 +193,9 @@ def parse_method(method: str) -> tuple[str, bool]:
 
 
 def run_trial(scene, target_pose, initial_pose, method: str, size: int):
-    """One fit; returns `(success, rotation error °, translation error, renders, seconds)`."""
+    """One fit; returns `(success, rotation error °, translation error, renders, seconds,
+    winner)`, `winner` the rank (by loss after the first steps) of the multi-start that won
+    (0: the best start; None for single starts)."""
     import dataclasses
 
     import optax
@@ -227,18 +235,24 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
                    schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
                    uncertainty=False)
-    else:  # multistart, multistart24 (parse_method refused anything else)
+    else:  # multistart, multistart24[-keep3] (parse_method refused anything else)
         rotations = _cube_starts() if method == "multistart" else _cube_group()
         starts = np.zeros((len(rotations), 6))
         starts[:, :3] = rotations
         r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
-                   starts=starts, start_steps=6, **options)
+                   starts=starts, start_steps=6, keep=3 if method.endswith("-keep3") else 1,
+                   **options)
     seconds = time.perf_counter() - start
     deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)
     per_step = 3 if method == "adam" else 7
-    starts = {"multistart": 8, "multistart24": 24}.get(method, 0)
-    renders = per_step * r.steps + starts * 6 * 7
-    return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds
+    starts = 8 if method == "multistart" else 24 if method.startswith("multistart24") else 0
+    steps = sum(f.steps for f in r.finalists) if starts else r.steps
+    renders = per_step * steps + starts * 6 * 7
+    winner = None
+    if starts:
+        losses = [f.loss for f in r.finalists]
+        winner = int(np.argmin(np.where(np.isfinite(losses), losses, np.inf)))
+    return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds, winner
 
 
 def _devices() -> dict:
@@ -360,12 +374,12 @@ def main(argv=None) -> int:
                     # its trials with every other run's.
                     seed = args.seed + 1000 * _level_key(lv) + k
                     target_pose, initial_pose = trial_poses(lv, seed)
-                    ok, deg, dist, renders, seconds = run_trial(scene, target_pose,
-                                                                initial_pose, method, args.size)
+                    ok, deg, dist, renders, seconds, winner = run_trial(
+                        scene, target_pose, initial_pose, method, args.size)
                     rows.append(dict(mesh=mesh_name, level=lv, method=method, seed=seed,
                                      success=bool(ok), rotation_deg=deg,
                                      translation=dist / DIAMETER, renders=renders,
-                                     seconds=seconds))
+                                     seconds=seconds, winner=winner))
                     print(f"  {mesh_name} {lv} {method} trial {k + 1}/{args.trials}: "
                           f"{'success' if ok else 'failure'} ({deg:.1f}°, {seconds:.0f} s)",
                           file=sys.stderr, flush=True)

@@ -30,6 +30,7 @@ from ._warnings import IdentifiabilityWarning as IdentifiabilityWarning
 from ._warnings import NoiseModelWarning as NoiseModelWarning
 from ._warnings import StartValueWarning as StartValueWarning
 from .fitter import Estimate as Estimate
+from .fitter import Finalist as Finalist
 from .fitter import FitResult as FitResult
 from .fitter import as_solver as as_solver
 from .fitter import evaluate as evaluate
@@ -64,7 +65,7 @@ from .uncertainty import Uncertainty as Uncertainty
 from .uncertainty import standard_errors as standard_errors
 
 __all__ = [
-    "Additive", "as_solver", "Aux", "block_lm", "BlockLMResult", "Estimate", "evaluate", "fit", "fit_objective",
+    "Additive", "as_solver", "Aux", "block_lm", "BlockLMResult", "Estimate", "evaluate", "Finalist", "fit", "fit_objective",
     "FitResult", "fit_lights", "Free", "lambertian_lights", "lie", "LightSetFit", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
     "Objective", "Params", "PhotoSet", "Prior", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
     "solvers", "standard_errors", "synthesize", "synthetic", "Target", "trace_count",

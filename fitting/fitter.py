@@ -17,7 +17,9 @@ Stages: `schedule=[(sigma, gamma, steps), ...]` anneals the soft renderer coarse
 the objective's own σ, γ for `steps` steps. Multi-start: `starts` (`[B n]` initial `y`s, or
 an int `B` for random starts `y0 + spread·N(0, 1)` from `seed`) are run together (one
 compiled step, the starts spread over every visible device and `jax.lax.map` over each
-device's starts; `driver.run_batch`) for `start_steps` steps, and the best one continues.
+device's starts; `driver.run_batch`) for `start_steps` steps, and the `keep` best (default 1)
+continue, one after another, through the whole schedule; the lowest final loss wins (a
+start's early loss can favour a near-symmetric wrong pose that the finer stages expose).
 The fragment capacity is grown (never shrunk) to what the schedule's largest σ needs at the
 start; an overflow during the fit re-plans it (with `margin`) where it happened and resumes.
 """
@@ -44,7 +46,7 @@ from .params import Params
 from .solvers import is_least_squares, make_solver
 from .uncertainty import Uncertainty, from_jacobian, jacobian, user_jacobian
 
-__all__ = ["Estimate", "FitResult", "fit", "fit_objective", "evaluate", "render_views",
+__all__ = ["Estimate", "Finalist", "FitResult", "fit", "fit_objective", "evaluate", "render_views",
            "synthesize", "as_solver"]
 
 
@@ -97,7 +99,9 @@ class FitResult:
     `frames` uint8 renders of view 0 during the fit; `renders`/`initial_renders` RGB images
     per view at `y`/`y0`; `steps`, `stopped`, `result`, `solver`, `seconds`;
     `uncertainty` (`fitting.Uncertainty`, or None; its checks: `warnings`); `start_losses`
-    the multi-start losses.
+    the multi-start losses; `finalists` the `keep` best starts carried through the whole
+    schedule (`Finalist`: start index, final loss, steps, stop), the result being the one
+    with the lowest final loss (empty without multi-start).
     `stopped` says why the fit ended; `converged` is True only for the stops in
     `fitting.driver.SUCCESS` (a solver convergence test or a plateau), never for
     `"max_steps"`, `"nan"`, `"diverged"` or `"interrupted"`.
@@ -120,6 +124,7 @@ class FitResult:
     seconds: float
     uncertainty: Uncertainty | None = None
     start_losses: np.ndarray | None = None
+    finalists: tuple = ()
 
     @property
     def params(self):
@@ -231,10 +236,69 @@ def _schedule(schedule, objective: Objective, steps: int) -> list[tuple[float, f
     return stages
 
 
+class Finalist(NamedTuple):
+    """One of the `keep` best multi-starts carried through the whole schedule: its index in
+    `starts`, its final loss, its steps and why it stopped (`FitResult.finalists`)."""
+
+    start: int
+    loss: float
+    steps: int
+    stopped: str
+
+
+@dataclasses.dataclass
+class _Stages:
+    """One point carried through every stage of the schedule (`_run_stages`)."""
+
+    y: np.ndarray
+    losses: list = dataclasses.field(default_factory=list)
+    frames: list = dataclasses.field(default_factory=list)
+    stage_ends: list = dataclasses.field(default_factory=list)
+    initial_aux: object = None
+    last: object = None  # the last driver.Run that took a step
+    steps: int = 0
+    stopped: str = "max_steps"
+    result: str = "successful"
+
+    @property
+    def loss(self) -> float:
+        return float("nan") if self.last is None else float(self.last.loss)
+
+
+def _run_stages(obj: Objective, solver_obj, y, stages, margin: float,
+                run_options: dict) -> tuple[Objective, _Stages]:
+    """Carry `y` through every `(σ, γ, steps)` stage; a capacity overflow re-plans the
+    objective (returned: later points reuse its capacity) and resumes where it happened."""
+    out = _Stages(np.asarray(y))
+    for sigma, gamma, n in stages:
+        obj = obj.with_soft(sigma, gamma)
+        remaining = n
+        while remaining > 0:
+            run = driver.run(obj, solver_obj, out.y, max_steps=remaining,
+                             desc=f"fit σ={sigma:.2g}", **run_options)
+            if run.losses:
+                out.initial_aux = run.initial_aux if out.initial_aux is None else out.initial_aux
+                out.losses += run.losses
+                out.frames += run.frames
+                out.y, out.last = run.y, run
+            taken = run.steps - (run.stopped == "overflow")
+            out.steps += taken
+            remaining -= max(taken, 0)
+            if run.stopped != "overflow":
+                out.stopped, out.result = run.stopped, run.result
+                break
+            obj = obj.replan(np.stack([np.asarray(out.y), run.overflow_y]), 2 * margin)
+        out.stage_ends.append(len(out.losses))
+        if out.stopped in ("nan", "diverged", "interrupted"):
+            break
+    return obj, out
+
+
 @driver.interruptible()  # Ctrl-C stops between steps (a context manager used as decorator)
 def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                   schedule: Sequence | None = None, y0=None, starts=None,
-                  start_steps: int = 10, spread=0.1, seed: int = 0, patience: int = 10,
+                  start_steps: int = 10, keep: int = 1, spread=0.1, seed: int = 0,
+                  patience: int = 10,
                   min_improvement: float = 1e-5, loss_rtol: float = 0.0,
                   frame_every: int = 1, progress: bool | None = None,
                   uncertainty: bool = True, margin: float = 1.25,
@@ -244,12 +308,13 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     `solver` is a solver object (see `as_solver`; default Levenberg–Marquardt).
     `patience`/`min_improvement`
     stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
-    the stage's first loss. `callback(step, y, loss, aux)` runs after every step.
-    With `uncertainty` (the default) the standard errors are computed at the end and their
-    checks are issued as warnings (`fitting.IdentifiabilityWarning` when the targets do not
-    determine some parameters separately, `fitting.NoiseModelWarning` when the residuals
-    are far from the noise the errors assume; `fitting.uncertainty`) and kept in
-    `FitResult.warnings`.
+    the stage's first loss. `callback(step, y, loss, aux)` runs after every step (with
+    `keep > 1`, every finalist's steps in turn). `starts`, `start_steps`, `keep`, `spread`,
+    `seed`: multi-start (module docstring). With `uncertainty` (the default) the standard
+    errors are computed at the end and their checks are issued as warnings
+    (`fitting.IdentifiabilityWarning` when the targets do not determine some parameters
+    separately, `fitting.NoiseModelWarning` when the residuals are far from the noise the
+    errors assume; `fitting.uncertainty`) and kept in `FitResult.warnings`.
     """
     start = time.perf_counter()
     name, solver_obj = _solver(solver)
@@ -265,6 +330,11 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     y = y_init
     start_losses = None
     ys = _starts(starts, y_init, spread, seed)
+    if not isinstance(keep, int) or isinstance(keep, bool) or keep < 1:
+        raise ValueError(f"fit(keep=...) must be a positive int; got {keep!r}")
+    if keep > (1 if ys is None else len(ys)):
+        raise ValueError(f"fit(keep={keep}) needs at least {keep} starts; got "
+                         f"{'none' if ys is None else len(ys)} (fit(starts=...))")
     # Enough fragment slots for the largest σ of the schedule (only grows: no recompilation
     # when the objective's own capacity suffices).
     sigma_max, gamma_max, _ = max(stages)
@@ -281,8 +351,6 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
             obj = obj.replan(np.concatenate([ys, batch.overflow_y]), 2 * margin)
         start_losses = np.asarray(batch.loss)
         y = np.asarray(batch.y[int(np.nanargmin(start_losses))])
-    losses, frames, stage_ends = [], [], []
-    initial_aux, last = None, None
     background = []
 
     def warm_jacobian(state):
@@ -290,30 +358,30 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
         # step compiles: XLA compiles in parallel threads.
         if uncertainty and not background:
             background.append(driver.in_background(_warm, state, params))
-    total_steps, stopped, result = 0, "max_steps", "successful"
-    for sigma, gamma, n in stages:
-        obj = obj.with_soft(sigma, gamma)
-        remaining = n
-        while remaining > 0:
-            run = driver.run(obj, solver_obj, y, max_steps=remaining, patience=patience,
-                             min_improvement=min_improvement, loss_rtol=loss_rtol,
-                             frame_every=frame_every,
-                             progress=progress, desc=f"fit σ={sigma:.2g}",
-                             callback=callback, on_init=warm_jacobian)
-            if run.losses:
-                initial_aux = run.initial_aux if initial_aux is None else initial_aux
-                losses += run.losses
-                frames += run.frames
-                y, last = run.y, run
-            total_steps += run.steps - (run.stopped == "overflow")
-            remaining -= max(run.steps - (run.stopped == "overflow"), 0)
-            if run.stopped != "overflow":
-                stopped, result = run.stopped, run.result
+    run_options = dict(patience=patience, min_improvement=min_improvement,
+                       loss_rtol=loss_rtol, frame_every=frame_every, progress=progress,
+                       callback=callback, on_init=warm_jacobian)
+    if ys is None:
+        obj, chosen = _run_stages(obj, solver_obj, y, stages, margin, run_options)
+        finalists = ()
+    else:  # the `keep` best starts, each through the whole schedule; the lowest loss wins
+        order = np.argsort(np.where(np.isfinite(start_losses), start_losses, np.inf),
+                           kind="stable")[:keep]
+        runs = []
+        for i in order:
+            obj, run = _run_stages(obj, solver_obj, np.asarray(batch.y[i]), stages, margin,
+                                   run_options)
+            runs.append((int(i), run))
+            if run.stopped == "interrupted":
                 break
-            obj = obj.replan(np.stack([np.asarray(y), run.overflow_y]), 2 * margin)
-        stage_ends.append(len(losses))
-        if stopped in ("nan", "diverged", "interrupted"):
-            break
+        finalists = tuple(Finalist(i, run.loss, run.steps, run.stopped) for i, run in runs)
+        chosen = min((run for _, run in runs), key=lambda run: (not np.isfinite(run.loss),
+                                                                 run.loss))
+        if runs[-1][1].stopped == "interrupted":
+            chosen.stopped, chosen.result = "interrupted", runs[-1][1].result
+    y, last, stopped, result = chosen.y, chosen.last, chosen.stopped, chosen.result
+    losses, frames, stage_ends = chosen.losses, chosen.frames, chosen.stage_ends
+    initial_aux, total_steps = chosen.initial_aux, chosen.steps
     if stopped == "interrupted":
         dr.interrupt.clear()  # honoured: the caller may now write the results
     if last is None and stopped == "interrupted":  # before the first step: y is the best
@@ -325,7 +393,8 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                          stage_ends=stage_ends, frames=[], renders=to_np(aux_y),
                          initial_renders=to_np(aux0), steps=0,
                          stopped=stopped, result="interrupted before the first step",
-                         seconds=time.perf_counter() - start, start_losses=start_losses)
+                         seconds=time.perf_counter() - start, start_losses=start_losses,
+                         finalists=finalists)
     if last is None:
         if stopped == "nan":
             raise FloatingPointError("fit: the loss is not finite at the initial point (check "
@@ -350,7 +419,7 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                      renders=to_np(last.aux), initial_renders=to_np(initial_aux),
                      steps=total_steps, stopped=stopped, result=result,
                      seconds=time.perf_counter() - start, uncertainty=unc,
-                     start_losses=start_losses)
+                     start_losses=start_losses, finalists=finalists)
 
 
 def _loss_options(loss) -> dict:

@@ -90,6 +90,48 @@ def test_multistart_keeps_the_best_start(problem):
     assert result.initial_loss == pytest.approx(0.0, abs=1e-20)
 
 
+def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(problem,
+                                                                               monkeypatch):
+    params, objective, y_init, _ = problem
+    rng = np.random.default_rng(1)
+    starts = np.stack([y_init, y_init + 0.05 * rng.standard_normal(params.size),
+                       np.zeros(params.size), y_init + 0.1 * rng.standard_normal(params.size)])
+    real, calls = ft.fitter._run_stages, []
+
+    def spoil_the_best_start(obj, solver, y, *args):
+        # The best start continues from a poor point, so the runner-up must win.
+        calls.append(np.asarray(y))
+        return real(obj, solver, y_init if len(calls) == 1 else y, *args)
+
+    monkeypatch.setattr(ft.fitter, "_run_stages", spoil_the_best_start)
+    result = ft.fit_objective(objective, starts=starts, start_steps=1, keep=3, steps=2,
+                              patience=2, uncertainty=False, progress=False)
+    order = np.argsort(result.start_losses)
+    assert [f.start for f in result.finalists] == order[:3].tolist()
+    assert len(calls) == 3
+    losses = [f.loss for f in result.finalists]
+    assert losses[0] > min(losses[1:])  # spoiled
+    best = int(np.argmin(losses))
+    assert best != 0 and result.loss == losses[best]
+    assert result.steps == result.finalists[best].steps
+    # the history is the winner's: it starts at the winner's start point and loss
+    assert result.losses[0] == pytest.approx(result.start_losses[order[best]], rel=1e-9)
+    assert result.loss <= min(result.losses)
+    # keep=1 (the default): one finalist, the best start
+    single = ft.fit_objective(objective, starts=starts, start_steps=1, steps=1,
+                              uncertainty=False, progress=False)
+    assert [f.start for f in single.finalists] == [int(order[0])]
+
+
+@pytest.mark.parametrize("keep, starts, message", [
+    (0, 2, "must be a positive int"), (True, 2, "must be a positive int"),
+    (3, 2, r"keep=3\) needs at least 3 starts; got 2"), (2, None, "got none")])
+def test_keep_is_validated(problem, keep, starts, message):
+    _, objective, _, _ = problem
+    with pytest.raises(ValueError, match=message):
+        ft.fit_objective(objective, starts=starts, keep=keep, steps=1, progress=False)
+
+
 @pytest.mark.slow
 def test_random_starts_are_seeded(problem):
     _, objective, y_init, _ = problem

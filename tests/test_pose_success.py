@@ -112,17 +112,19 @@ def test_each_method_fits_as_documented(monkeypatch):
 
     def fake_fit(initial, targets, free, solver, **kw):
         calls[method] = dict(kw, target=targets[0])
+        finalists = tuple(ft.Finalist(i, 0.0, 5, "converged") for i in range(kw.get("keep", 1)))
         return types.SimpleNamespace(scene=dataclasses.replace(initial, model=target_pose),
-                                     steps=5)
+                                     steps=5, finalists=finalists if "starts" in kw else ())
 
     monkeypatch.setattr(ft, "fit", fake_fit)
     scene = ps.scene_for(ps.mesh("builtin"), 16)
     target_pose, initial_pose = ps.trial_poses("30", 0)
     renders = {}
     for method in ps.METHODS + tuple(m + "+fade" for m in ps.METHODS):
-        ok, deg, dist, renders[method], _ = ps.run_trial(scene, target_pose, initial_pose,
-                                                         method, 16)
+        ok, deg, dist, renders[method], _, winner = ps.run_trial(scene, target_pose,
+                                                                 initial_pose, method, 16)
         assert ok and deg < 1e-3 and dist < 1e-6, method
+        assert winner == (0 if method.startswith("multistart") else None), method
     for bad in ("lm-magic", "lm-soft+blur"):
         with pytest.raises(ValueError, match="unknown method"):
             ps.run_trial(scene, target_pose, initial_pose, bad, 16)
@@ -136,13 +138,18 @@ def test_each_method_fits_as_documented(monkeypatch):
     calls = {m: kw for m, kw in calls.items() if not m.endswith("+fade")}
     pyramid = {m: kw["loss"].pyramid_levels for m, kw in calls.items()}
     annealed = {m for m, kw in calls.items() if kw.get("schedule")}
-    assert annealed == {"lm-anneal", "lm-sigma", "adam", "multistart", "multistart24"}
-    assert {m for m, n in pyramid.items() if n > 1} == {"lm-anneal", "lm-pyramid", "adam",
-                                                         "multistart", "multistart24"}
+    multi = {"multistart", "multistart24", "multistart24-keep3"}
+    assert annealed == {"lm-anneal", "lm-sigma", "adam"} | multi
+    assert {m for m, n in pyramid.items() if n > 1} == {"lm-anneal", "lm-pyramid", "adam"} | multi
     assert calls["lm-hard"]["settings"].mode == "hard"
     assert len(calls["multistart"]["starts"]) == 8 and len(calls["multistart24"]["starts"]) == 24
+    np.testing.assert_array_equal(calls["multistart24-keep3"]["starts"],
+                                  calls["multistart24"]["starts"])
+    assert {m: kw.get("keep") for m, kw in calls.items() if m in multi} == {
+        "multistart": 1, "multistart24": 1, "multistart24-keep3": 3}
     assert renders["lm-soft"] == 35 and renders["adam"] == 15
     assert renders["multistart24"] == 35 + 24 * 6 * 7
+    assert renders["multistart24-keep3"] == 3 * 35 + 24 * 6 * 7
 
 
 def test_loss_jump_probe_compares_the_loss_with_its_linearisation(tmp_path, capsys):
