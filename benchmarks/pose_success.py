@@ -6,6 +6,7 @@ size of the initial rotation error, for several fitting methods.
                    multistart24-keep3]
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
+    python -m benchmarks.pose_success --merge RUN.json [RUN.json ...] -o DIR
 
 Each trial (fixed seeds) draws a target pose (a uniformly random rotation, a translation of
 up to 5 % of the object's diameter) of one mesh, renders the target with diffrast (soft,
@@ -48,7 +49,10 @@ Jacobian column (6) per step (every start's and every finalist's steps); Adam on
 one backward pass (about 3 renders) per step. Each trial's row records, for the multi-starts,
 `winner`: the rank, by loss after the first steps, of the start that won (0: the best).
 Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png` (success rate
-against the perturbation), each atomically.
+against the perturbation), each atomically. `--merge` runs nothing: it writes the same three
+files for the rows of earlier runs' `pose_success.json` (e.g. the halves of one experiment
+run on separate cores with `--seed 0 --trials 25` and `--seed 25 --trials 25`); a trial in
+two files must agree, and the files must share the image size.
 """
 
 from __future__ import annotations
@@ -297,10 +301,13 @@ def _plot(rows, levels, methods, meshes, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def _write_outputs(rows, args, levels, methods, meshes, seconds, plot: bool = True
-                   ) -> list[str]:
+def _write_outputs(rows, args, levels, methods, meshes, seconds, plot: bool = True,
+                   devices: dict | list | None = None) -> list[str]:
     """Write the table, JSON and (with `plot`) the plot of the rows so far; returns the
-    table's lines."""
+    table's lines. `devices`: the runs' (default: this process's, `_devices()`)."""
+    devices = _devices() if devices is None else devices
+    count = devices["count"] if isinstance(devices, dict) else "/".join(
+        str(d and d.get("count")) for d in devices)
     out = pathlib.Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     table = ["| mesh | method | " + " | ".join(f"{lv}°" if lv != "uniform" else "uniform"
@@ -319,16 +326,58 @@ def _write_outputs(rows, args, levels, methods, meshes, seconds, plot: bool = Tr
                          + f" | {np.median([r['renders'] for r in sel]):.0f} |")
     header = (f"Pose success rates (trials per cell in parentheses, {args.size}², seeds from "
               f"{args.seed}; success = rotation < 1° and translation < 1 % of the diameter; "
-              f"{seconds:.0f} s; multi-start over {_devices()['count']} device(s))\n\n")
+              f"{seconds:.0f} s; multi-start over {count} device(s))\n\n")
     _write(out / "pose_success.md", header + "\n".join(table) + "\n")
     _write(out / "pose_success.json", json.dumps(
         {"trials": args.trials, "size": args.size, "seed": args.seed, "levels": levels,
          "methods": methods, "meshes": meshes, "rows": rows, "seconds": seconds,
-         "devices": _devices()},
+         "devices": devices},
         indent=2) + "\n")
     if plot:
         _plot(rows, levels, methods, meshes, out / "pose_success.png")
     return table
+
+
+def merge(paths) -> tuple[list[dict], dict]:
+    """The rows of several runs' `pose_success.json` (each trial once, in first-seen order)
+    and the merged run's `{size, seed, trials, levels, methods, meshes, seconds}`; a
+    ValueError names a file that cannot be read, a size that differs, or a trial whose rows
+    differ."""
+    rows, seen, sizes, seeds, seconds, devices = [], {}, set(), [], 0.0, []
+    for path in paths:
+        try:
+            data = json.loads(pathlib.Path(path).read_text())
+            file_rows, size = data["rows"], int(data["size"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{path}: not a pose_success.json ({e})") from None
+        sizes.add(size)
+        seeds.append(int(data.get("seed", 0)))
+        seconds += float(data.get("seconds", 0.0))
+        if data.get("devices") not in devices:
+            devices.append(data.get("devices"))
+        for row in file_rows:
+            key = (row["mesh"], row["level"], row["method"], row["seed"])
+            if key in seen:
+                if {k: v for k, v in seen[key].items() if k != "seconds"} != {
+                        k: v for k, v in row.items() if k != "seconds"}:
+                    raise ValueError(f"{path}: trial {key} differs from an earlier file's")
+                continue
+            seen[key] = row
+            rows.append(row)
+    if len(sizes) > 1:
+        raise ValueError(f"the runs have different image sizes {sorted(sizes)}")
+    first = lambda field: list(dict.fromkeys(r[field] for r in rows))  # noqa: E731
+    levels = sorted(first("level"), key=lambda lv: (lv == "uniform",
+                                                    0.0 if lv == "uniform" else float(lv)))
+    cells = {}
+    for r in rows:
+        key = (r["mesh"], r["level"], r["method"])
+        cells[key] = cells.get(key, 0) + 1
+    meta = dict(size=sizes.pop() if sizes else 64, seed=min(seeds, default=0),
+                trials=max(cells.values(), default=0), levels=levels, methods=first("method"),
+                meshes=first("mesh"), seconds=seconds,
+                devices=devices[0] if len(devices) == 1 else devices)
+    return rows, meta
 
 
 def main(argv=None) -> int:
@@ -341,7 +390,21 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=int, default=64, help="image size in pixels (64)")
     p.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
     p.add_argument("-o", "--output", default="benchmarks/pose_success", help="output folder")
+    p.add_argument("--merge", nargs="+", metavar="RUN.json",
+                   help="write the outputs of earlier runs' rows instead of running")
     args = p.parse_args(argv)
+    if args.merge:
+        try:
+            rows, meta = merge(args.merge)
+        except ValueError as e:
+            p.error(f"--merge: {e}")
+        for field in ("size", "seed", "trials"):
+            setattr(args, field, meta[field])
+        table = _write_outputs(rows, args, meta["levels"], meta["methods"], meta["meshes"],
+                               meta["seconds"], devices=meta["devices"])
+        print("\n".join(table))
+        print(f"wrote {args.output}/pose_success.md, .json, .png")
+        return 0
     levels = args.levels.split(",")
     methods = args.methods.split(",")
     for lv in levels:

@@ -81,6 +81,56 @@ def test_bad_mesh_and_method_names_are_refused(flag, value, capsys, tmp_path):
     assert flag in capsys.readouterr().err
 
 
+def _run_file(path, rows, size=64, seed=0):
+    path.write_text(json.dumps({"trials": len(rows), "size": size, "seed": seed, "rows": rows,
+                                "seconds": 10.0, "devices": {"count": 1, "platform": "cpu"}}))
+    return str(path)
+
+
+def _row(level, seed, success, method="lm-soft", mesh="builtin"):
+    return dict(mesh=mesh, level=level, method=method, seed=seed, success=success,
+                rotation_deg=0.0 if success else 40.0, translation=0.0, renders=100 + seed,
+                seconds=1.0, winner=None)
+
+
+def test_merge_writes_the_outputs_of_several_runs(tmp_path, capsys):
+    """`--merge`: two halves of a run (one trial in both) give one table, JSON and plot."""
+    a = _run_file(tmp_path / "a.json", [_row("uniform", 4000, True), _row("30", 1000, True),
+                                        _row("30", 1001, False)])
+    b = _run_file(tmp_path / "b.json", [_row("30", 1001, False), _row("30", 1002, True),
+                                        _row("uniform", 4001, False)], seed=2)
+    out = tmp_path / "merged"
+    assert ps.main(["--merge", a, b, "-o", str(out)]) == 0
+    data = json.loads((out / "pose_success.json").read_text())
+    assert [r["seed"] for r in data["rows"]] == [4000, 1000, 1001, 1002, 4001]
+    assert data["levels"] == ["30", "uniform"] and data["trials"] == 3 and data["seed"] == 0
+    assert data["seconds"] == 20.0 and data["devices"] == {"count": 1, "platform": "cpu"}
+    table = (out / "pose_success.md").read_text()
+    assert "| builtin | lm-soft | 67 % (3) | 50 % (2) | 1102 |" in table, table
+    assert (out / "pose_success.png").stat().st_size > 1000
+    assert "67 % (3)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("case, message", [
+    ("differs", "differs from an earlier file's"), ("size", "different image sizes"),
+    ("missing", "not a pose_success.json"), ("garbage", "not a pose_success.json")])
+def test_merge_refuses_runs_that_do_not_fit_together(tmp_path, capsys, case, message):
+    a = _run_file(tmp_path / "a.json", [_row("30", 1000, True)])
+    b = tmp_path / "b.json"
+    if case == "differs":
+        _run_file(b, [_row("30", 1000, False)])
+    elif case == "size":
+        _run_file(b, [_row("30", 1001, True)], size=32)
+    elif case == "garbage":
+        b.write_text("{not json")
+    with pytest.raises(SystemExit) as e:
+        ps.main(["--merge", a, str(b), "-o", str(tmp_path / "out")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--merge" in err and message in err, err
+    assert not (tmp_path / "out").exists()
+
+
 def test_decimated_lmo_mesh_keeps_size_and_colours():
     """`lmo1@2000`: the ape decimated to 2,000 faces, centred, of the benchmark's diameter,
     its colours those of the nearest scan vertex (so in the scan's range) and unit normals."""
