@@ -46,8 +46,8 @@ from .params import Params
 from .solvers import is_least_squares, make_solver
 from .uncertainty import Uncertainty, from_jacobian, jacobian, user_jacobian
 
-__all__ = ["Estimate", "Finalist", "FitResult", "fit", "fit_objective", "evaluate", "render_views",
-           "synthesize", "as_solver"]
+__all__ = ["Estimate", "Finalist", "FitResult", "fit", "fit_objective", "evaluate",
+           "render_views", "synthesize", "as_solver"]
 
 
 @eqx.filter_jit
@@ -350,7 +350,6 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                 break
             obj = obj.replan(np.concatenate([ys, batch.overflow_y]), 2 * margin)
         start_losses = np.asarray(batch.loss)
-        y = np.asarray(batch.y[int(np.nanargmin(start_losses))])
     background = []
 
     def warm_jacobian(state):
