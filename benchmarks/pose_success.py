@@ -281,20 +281,24 @@ def _plot(rows, levels, methods, meshes, path: pathlib.Path) -> None:
 
     import diffrast as dr
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = plt.subplots(figsize=(8.8, 4.0))
     x = np.arange(len(levels))
-    for mesh_name in meshes:
-        for method in methods:
-            rates = [100 * np.mean([r["success"] for r in rows if r["mesh"] == mesh_name
-                                    and r["method"] == method and r["level"] == lv] or [np.nan])
-                     for lv in levels]
-            ax.plot(x, rates, marker="o", label=f"{mesh_name} {method}")
+    colours = plt.get_cmap("tab20" if len(methods) > 10 else "tab10")
+    for k, mesh_name in enumerate(meshes):  # a line style per mesh, a colour per method
+        for j, method in enumerate(methods):
+            cells = [[r["success"] for r in rows if r["mesh"] == mesh_name
+                      and r["method"] == method and r["level"] == lv] for lv in levels]
+            if not any(cells):
+                continue
+            rates = [100 * np.mean(c) if c else np.nan for c in cells]
+            ax.plot(x, rates, marker="o", color=colours(j), linestyle=("-", "--", ":", "-.")[k % 4],
+                    label=f"{mesh_name} {method}")
     ax.set_xticks(x, [f"{lv}°" if lv != "uniform" else "uniform" for lv in levels])
     ax.set_xlabel("initial rotation error")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-2, 102)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     with dr.atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120)
