@@ -230,6 +230,7 @@ def test_non_writable_output_folder_is_refused(tmp_path, capsys, no_render, monk
     (["--gamma", "nan"], "argument --gamma: must be a finite number > 0, got nan"),
     (["--steps", "0"], "argument --steps: must be an integer >= 1, got 0"),
     (["--starts", "-2"], "argument --starts: must be an integer >= 1, got -2"),
+    (["--keep", "0"], "argument --keep: must be an integer >= 1, got 0"),
     (["--pyramid", "0"], "argument --pyramid: must be an integer >= 1, got 0"),
     (["--steps", "ten"], "argument --steps: expected an integer, got 'ten'"),
 ])

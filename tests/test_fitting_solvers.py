@@ -91,8 +91,9 @@ def test_multistart_keeps_the_best_start(problem):
 
 
 def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(problem,
-                                                                               monkeypatch):
-    params, objective, y_init, _ = problem
+                                                                               monkeypatch,
+                                                                               tmp_path):
+    params, objective, y_init, target = problem
     rng = np.random.default_rng(1)
     starts = np.stack([y_init, y_init + 0.05 * rng.standard_normal(params.size),
                        np.zeros(params.size), y_init + 0.1 * rng.standard_normal(params.size)])
@@ -117,6 +118,13 @@ def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(pro
     # the history is the winner's: it starts at the winner's start point and loss
     assert result.losses[0] == pytest.approx(result.start_losses[order[best]], rel=1e-9)
     assert result.loss <= min(result.losses)
+    # result.json (the CLI's) records the finalists
+    import json
+
+    written = json.loads(write_outputs(tmp_path, result, [target])["result"].read_text())
+    assert [(f["start"], f["steps"]) for f in written["multistart_finalists"]] == [
+        (f.start, f.steps) for f in result.finalists]
+    assert written["multistart_finalists"][best]["loss"] == pytest.approx(result.loss)
     # keep=1 (the default): one finalist, the best start
     single = ft.fit_objective(objective, starts=starts, start_steps=1, steps=1,
                               uncertainty=False, progress=False)

@@ -7,7 +7,7 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
-[--starts K] [--patience N] [--min-improvement F] [--rtol R] [--atol A]
+[--starts K [--keep K2]] [--patience N] [--min-improvement F] [--rtol R] [--atol A]
 [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L] [--robust l2|huber|cauchy]
 [--silhouette-weight W] [--fade] [--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto]
 [--display-gamma G] -o OUTDIR`
@@ -20,7 +20,8 @@ scene's camera for all; only the scene's camera can be free). `--free` names (se
 auto` fits in soft mode when the pose or the camera is free (silhouettes need it), in the
 scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
 perturbations from `--seed`) together, spread over every visible device
-(`fitting.driver.run_batch`; one after another on each), and keeps the best.
+(`fitting.driver.run_batch`; one after another on each), and keeps the best; `--keep K2`
+carries the K2 best through the whole fit and keeps the lowest final loss (`fit(keep=...)`).
 
 Prior (MAP): `--prior-pose DEG,UNITS --noise S` adds a Gaussian prior on the free pose,
 centred on the scene file's pose (`fitting.Prior` on the `Rigid` leaf): `DEG` the standard
@@ -133,6 +134,8 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
                    help="multi-start: K initial guesses, run together (1)")
+    p.add_argument("--keep", type=int_at_least(1), default=1, metavar="K2",
+                   help="multi-start: carry the K2 best starts through the whole fit (1)")
     p.add_argument("--mode", choices=("auto", "hard", "soft"), default="auto",
                    help="render mode while fitting (auto: soft when pose/camera is free)")
     p.add_argument("--sigma", type=positive_float, metavar="S",
@@ -280,6 +283,9 @@ def _inputs(args):
     Numeric options are range-checked by argparse (`type=`); the output folder is checked
     here, before anything is loaded or fitted."""
     check_output_folder(Path(args.output))
+    if args.keep > args.starts:
+        raise UsageError(f"--keep {args.keep} needs at least as many --starts (got "
+                         f"{args.starts})")
     spec = sf.load_scene_file(args.scene)
     if args.camera and len(args.camera) != len(args.target):
         raise UsageError(f"give one --camera per --target ({len(args.target)} targets, "
@@ -354,7 +360,7 @@ def run_fit(args: argparse.Namespace) -> int:
                                            fade=args.fade),
                         steps=args.steps, seed=args.seed, patience=args.patience,
                         min_improvement=args.min_improvement,
-                        starts=args.starts if args.starts > 1 else None)
+                        starts=args.starts if args.starts > 1 else None, keep=args.keep)
     found = _unique(noted + during + list(result.warnings))
     out = Path(args.output)
     try:
