@@ -453,11 +453,12 @@ def main(argv=None) -> int:
                     # Every trial's row is kept on disk (kill-safe); the plot once per cell.
                     _write_outputs(rows, args, levels, methods, list(meshes),
                                    time.perf_counter() - start, plot=k + 1 == args.trials)
-                rate = np.mean([r["success"] for r in rows[-args.trials:]])
+                cell = rows[-args.trials:]
+                rate = np.mean([r["success"] for r in cell])
                 print(f"{mesh_name:8s} {lv:>7s} {method:10s} success {100 * rate:5.1f} % "
-                      f"({args.trials} trials, median {np.median([r['renders'] for r in rows[-args.trials:]]):.0f} renders, "
-                      f"{np.mean([r['seconds'] for r in rows[-args.trials:]]):.1f} s/fit)",
-                      flush=True)
+                      f"({args.trials} trials, median "
+                      f"{np.median([r['renders'] for r in cell]):.0f} renders, "
+                      f"{np.mean([r['seconds'] for r in cell]):.1f} s/fit)", flush=True)
     table = _write_outputs(rows, args, levels, methods, list(meshes),
                            time.perf_counter() - start)
     out = pathlib.Path(args.output)
