@@ -1,5 +1,7 @@
 """Every solver on a hard-mode light + material fit (float64, 32x32), and robust losses."""
 
+import json
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -119,8 +121,6 @@ def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(pro
     assert result.losses[0] == pytest.approx(result.start_losses[order[best]], rel=1e-9)
     assert result.loss <= min(result.losses)
     # result.json (the CLI's) records the finalists
-    import json
-
     written = json.loads(write_outputs(tmp_path, result, [target])["result"].read_text())
     assert [(f["start"], f["steps"]) for f in written["multistart_finalists"]] == [
         (f.start, f.steps) for f in result.finalists]
