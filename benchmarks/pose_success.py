@@ -7,6 +7,7 @@ size of the initial rotation error, for several fitting methods.
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
     python -m benchmarks.pose_success --merge RUN.json [RUN.json ...] -o DIR
+    python -m benchmarks.pose_success --start-coverage
 
 Each trial (fixed seeds) draws a target pose (a uniformly random rotation, a translation of
 up to 5 % of the object's diameter) of one mesh, renders the target with diffrast (soft,
@@ -32,7 +33,7 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
   `XLA_FLAGS=--xla_force_host_platform_device_count=N` gives N host devices), one start
   after another on each device; the JSON records the device count.
 * `multistart24`: the same from the 24 rotations of the cube (every rotation lies within 62°
-  of one of them; of the 8 above, within 121°).
+  of one of them; of the 8 above, some lie ~125° away: `--start-coverage`).
 * `multistart24-keep3`: the same, but the 3 best starts after the 6 steps each continue
   through the whole schedule and the lowest final loss wins (`fitting.fit(keep=3)`): at σ =
   3e-3 on the coarsest pyramid level a near-symmetric wrong pose can lead after 6 steps.
@@ -52,7 +53,11 @@ Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png`
 against the perturbation), each atomically. `--merge` runs nothing: it writes the same three
 files for the rows of earlier runs' `pose_success.json` (e.g. the halves of one experiment
 run on separate cores with `--seed 0 --trials 25` and `--seed 25 --trials 25`); a trial in
-two files must agree, and the files must share the image size.
+two files must agree, and the files must share the image size. Under the table,
+`pose_success.md` gives each cell's 95 % Clopper–Pearson interval and, for the multi-starts,
+how many successes a start other than the best after the first steps won.
+`--start-coverage` prints how far uniformly random rotations lie from the nearest start of
+the 8- and 24-start grids and of the 60 rotations of the icosahedral group.
 """
 
 from __future__ import annotations
@@ -181,7 +186,7 @@ def _cube_starts() -> np.ndarray:
 
 def _cube_group() -> np.ndarray:
     """Rotation vectors of the 24 rotations of the cube (scipy's octahedral group): every
-    rotation is within 62° of one of them (8 cube starts: within 121°)."""
+    rotation is within 62.8° of one of them (8 cube starts: some ~125° away)."""
     from scipy.spatial.transform import Rotation
 
     return Rotation.create_group("O").as_rotvec()
@@ -305,6 +310,49 @@ def _plot(rows, levels, methods, meshes, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def _cell_notes(rows, levels, methods, meshes) -> list[str]:
+    """One line per cell: successes / trials, the 95 % Clopper–Pearson interval, for the
+    multi-starts how many successes a start other than the best after the first steps won,
+    the range of the failures' final rotation errors, the median renders and seconds."""
+    from scipy.stats import beta
+
+    lines = []
+    for mesh_name in meshes:
+        for method in methods:
+            for lv in levels:
+                cell = [r for r in rows if (r["mesh"], r["method"], r["level"]) == (
+                    mesh_name, method, lv)]
+                if not cell:
+                    continue
+                n, k = len(cell), sum(r["success"] for r in cell)
+                low = beta.ppf(0.025, k, n - k + 1) if k else 0.0
+                high = beta.ppf(0.975, k + 1, n - k) if k < n else 1.0
+                line = (f"- {mesh_name} {method} {lv}: {k}/{n}, 95 % Clopper–Pearson "
+                        f"{100 * low:.0f}–{100 * high:.0f} %")
+                won = [r.get("winner") for r in cell if r["success"]]
+                if any(w is not None for w in won):
+                    line += f"; {sum(1 for w in won if w)} of the successes won by a later start"
+                failed = [r["rotation_deg"] for r in cell if not r["success"]]
+                if failed:
+                    line += f"; failures end {min(failed):.0f}–{max(failed):.0f}° away"
+                line += (f"; median {np.median([r['renders'] for r in cell]):.0f} renders, "
+                         f"{np.median([r['seconds'] for r in cell]):.0f} s per fit")
+                lines.append(line)
+    return lines
+
+
+def start_coverage(rotvecs: np.ndarray, samples: int = 200_000, seed: int = 0) -> dict:
+    """How far uniformly random rotations lie from the nearest of `rotvecs` (`[S 3]`):
+    `{max, median}` in degrees and the fractions within 30° and 60° (`samples` draws)."""
+    from scipy.spatial.transform import Rotation
+
+    draws = Rotation.random(samples, random_state=seed)
+    nearest = np.min([np.degrees((draws * Rotation.from_rotvec(v).inv()).magnitude())
+                      for v in rotvecs], axis=0)
+    return {"max": float(nearest.max()), "median": float(np.median(nearest)),
+            "within30": float(np.mean(nearest < 30)), "within60": float(np.mean(nearest < 60))}
+
+
 def _write_outputs(rows, args, levels, methods, meshes, seconds, plot: bool = True,
                    devices: dict | list | None = None) -> list[str]:
     """Write the table, JSON and (with `plot`) the plot of the rows so far; returns the
@@ -331,7 +379,8 @@ def _write_outputs(rows, args, levels, methods, meshes, seconds, plot: bool = Tr
     header = (f"Pose success rates (trials per cell in parentheses, {args.size}², seeds from "
               f"{args.seed}; success = rotation < 1° and translation < 1 % of the diameter; "
               f"{seconds:.0f} s; multi-start over {count} device(s))\n\n")
-    _write(out / "pose_success.md", header + "\n".join(table) + "\n")
+    _write(out / "pose_success.md", header + "\n".join(table) + "\n\n"
+           + "\n".join(_cell_notes(rows, levels, methods, meshes)) + "\n")
     _write(out / "pose_success.json", json.dumps(
         {"trials": args.trials, "size": args.size, "seed": args.seed, "levels": levels,
          "methods": methods, "meshes": meshes, "rows": rows, "seconds": seconds,
@@ -394,9 +443,22 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=int, default=64, help="image size in pixels (64)")
     p.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
     p.add_argument("-o", "--output", default="benchmarks/pose_success", help="output folder")
+    p.add_argument("--start-coverage", action="store_true",
+                   help="print how far random rotations lie from the multi-start grids")
     p.add_argument("--merge", nargs="+", metavar="RUN.json",
                    help="write the outputs of earlier runs' rows instead of running")
     args = p.parse_args(argv)
+    if args.start_coverage:
+        from scipy.spatial.transform import Rotation
+
+        grids = {"multistart (8)": _cube_starts(), "multistart24 (cube group)": _cube_group(),
+                 "60 (icosahedral group)": Rotation.create_group("I").as_rotvec()}
+        for name, rotvecs in grids.items():
+            c = start_coverage(rotvecs)
+            print(f"{name}: nearest start at most {c['max']:.1f}°, median {c['median']:.1f}°; "
+                  f"{100 * c['within30']:.0f} % within 30°, {100 * c['within60']:.0f} % within "
+                  f"60° (200,000 uniform rotations)")
+        return 0
     if args.merge:
         try:
             rows, meta = merge(args.merge)

@@ -53,6 +53,11 @@ def test_cube_group_covers_every_rotation_within_62_degrees():
         return np.degrees(np.arccos(np.clip((tr.max(axis=1) - 1) / 2, -1, 1)))
 
     assert nearest(R).max() < 62.8  # the octahedral group's covering radius is 62.8°
+    # `--start-coverage` (start_coverage) measures the same distances on the same draws
+    c = ps.start_coverage(ps._cube_group(), samples=3000, seed=0)
+    assert c["max"] == pytest.approx(nearest(R).max(), abs=1e-4)
+    for limit in (30, 60):  # one draw's slack: a draw at the limit may round either way
+        assert c[f"within{limit}"] == pytest.approx(np.mean(nearest(R) < limit), abs=1.5 / 3000)
     cube8 = Rotation.from_rotvec(ps._cube_starts()).as_matrix()
     assert nearest(cube8).max() > 110
 
@@ -107,6 +112,10 @@ def test_merge_writes_the_outputs_of_several_runs(tmp_path, capsys):
     assert data["seconds"] == 20.0 and data["devices"] == {"count": 1, "platform": "cpu"}
     table = (out / "pose_success.md").read_text()
     assert "| builtin | lm-soft | 67 % (3) | 50 % (2) | 1102 |" in table, table
+    # under it, per cell: the Clopper–Pearson interval (scipy's beta quantiles: 2 of 3 ->
+    # 9.4–99.2 %), the failures' final errors, the medians
+    assert ("- builtin lm-soft 30: 2/3, 95 % Clopper–Pearson 9–99 %; failures end 40–40° "
+            "away; median 1101 renders, 1 s per fit") in table, table
     assert (out / "pose_success.png").stat().st_size > 1000
     assert "67 % (3)" in capsys.readouterr().out
 
