@@ -213,6 +213,7 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
     import fitting as ft
 
     method, fade = parse_method(method)
+    starts = 0  # the multi-starts' count, for the renders
     soft = dr.RenderSettings(mode="soft", sigma=1e-4, gamma=1e-3)
     true = dataclasses.replace(scene, model=target_pose)
     out = dr.render(true, soft)
@@ -246,22 +247,18 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
                    uncertainty=False)
     else:  # multistart, multistart24[-keep3] (parse_method refused anything else)
         rotations = _cube_starts() if method == "multistart" else _cube_group()
-        starts = np.zeros((len(rotations), 6))
-        starts[:, :3] = rotations
+        ys = np.zeros((len(rotations), 6))
+        ys[:, :3] = rotations
+        starts = len(ys)
         r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
-                   starts=starts, start_steps=6, keep=3 if method.endswith("-keep3") else 1,
+                   starts=ys, start_steps=6, keep=3 if method.endswith("-keep3") else 1,
                    **options)
     seconds = time.perf_counter() - start
     deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)
     per_step = 3 if method == "adam" else 7
-    starts = 8 if method == "multistart" else 24 if method.startswith("multistart24") else 0
     steps = sum(f.steps for f in r.finalists) if starts else r.steps
     renders = per_step * steps + starts * 6 * 7
-    winner = None
-    if starts:
-        losses = [f.loss for f in r.finalists]
-        winner = int(np.argmin(np.where(np.isfinite(losses), losses, np.inf)))
-    return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds, winner
+    return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds, r.winner
 
 
 def _devices() -> dict:
@@ -289,10 +286,11 @@ def _plot(rows, levels, methods, meshes, path: pathlib.Path) -> None:
     fig, ax = plt.subplots(figsize=(8.8, 4.0))
     x = np.arange(len(levels))
     colours = plt.get_cmap("tab20" if len(methods) > 10 else "tab10")
+    by_cell = _cells(rows)
     for k, mesh_name in enumerate(meshes):  # a line style per mesh, a colour per method
         for j, method in enumerate(methods):
-            cells = [[r["success"] for r in rows if r["mesh"] == mesh_name
-                      and r["method"] == method and r["level"] == lv] for lv in levels]
+            cells = [[r["success"] for r in by_cell.get((mesh_name, method, lv), [])]
+                     for lv in levels]
             if not any(cells):
                 continue
             rates = [100 * np.mean(c) if c else np.nan for c in cells]
@@ -310,18 +308,25 @@ def _plot(rows, levels, methods, meshes, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def _cells(rows) -> dict[tuple, list[dict]]:
+    """The rows grouped by cell, `{(mesh, method, level): [row, ...]}`."""
+    cells = {}
+    for r in rows:
+        cells.setdefault((r["mesh"], r["method"], r["level"]), []).append(r)
+    return cells
+
+
 def _cell_notes(rows, levels, methods, meshes) -> list[str]:
     """One line per cell: successes / trials, the 95 % Clopper–Pearson interval, for the
     multi-starts how many successes a start other than the best after the first steps won,
     the range of the failures' final rotation errors, the median renders and seconds."""
     from scipy.stats import beta
 
-    lines = []
+    by_cell, lines = _cells(rows), []
     for mesh_name in meshes:
         for method in methods:
             for lv in levels:
-                cell = [r for r in rows if (r["mesh"], r["method"], r["level"]) == (
-                    mesh_name, method, lv)]
+                cell = by_cell.get((mesh_name, method, lv))
                 if not cell:
                     continue
                 n, k = len(cell), sum(r["success"] for r in cell)
@@ -362,17 +367,18 @@ def _write_outputs(rows, args, levels, methods, meshes, seconds, plot: bool = Tr
         str(d and d.get("count")) for d in devices)
     out = pathlib.Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
+    by_cell = _cells(rows)
     table = ["| mesh | method | " + " | ".join(f"{lv}°" if lv != "uniform" else "uniform"
                                                for lv in levels) + " | renders (median) |",
              "|---|---|" + "---|" * len(levels) + "---|"]
     for mesh_name in meshes:
         for method in methods:
-            sel = [r for r in rows if r["mesh"] == mesh_name and r["method"] == method]
+            sel = [r for lv in levels for r in by_cell.get((mesh_name, method, lv), [])]
             if not sel:
                 continue
             cells = []
             for lv in levels:
-                got = [r["success"] for r in sel if r["level"] == lv]
+                got = [r["success"] for r in by_cell.get((mesh_name, method, lv), [])]
                 cells.append(f"{100 * np.mean(got):.0f} % ({len(got)})" if got else "–")
             table.append(f"| {mesh_name} | {method} | " + " | ".join(cells)
                          + f" | {np.median([r['renders'] for r in sel]):.0f} |")
@@ -422,13 +428,9 @@ def merge(paths) -> tuple[list[dict], dict]:
     first = lambda field: list(dict.fromkeys(r[field] for r in rows))  # noqa: E731
     levels = sorted(first("level"), key=lambda lv: (lv == "uniform",
                                                     0.0 if lv == "uniform" else float(lv)))
-    cells = {}
-    for r in rows:
-        key = (r["mesh"], r["level"], r["method"])
-        cells[key] = cells.get(key, 0) + 1
     meta = dict(size=sizes.pop() if sizes else 64, seed=min(seeds, default=0),
-                trials=max(cells.values(), default=0), levels=levels, methods=first("method"),
-                meshes=first("mesh"), seconds=seconds,
+                trials=max(map(len, _cells(rows).values()), default=0), levels=levels,
+                methods=first("method"), meshes=first("mesh"), seconds=seconds,
                 devices=devices[0] if len(devices) == 1 else devices)
     return rows, meta
 

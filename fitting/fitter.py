@@ -101,7 +101,7 @@ class FitResult:
     `uncertainty` (`fitting.Uncertainty`, or None; its checks: `warnings`); `start_losses`
     the multi-start losses; `finalists` the `keep` best starts carried through the whole
     schedule (`Finalist`: start index, final loss, steps, stop), the result being the one
-    with the lowest final loss (empty without multi-start).
+    with the lowest final loss, `finalists[winner]` (empty without multi-start).
     `stopped` says why the fit ended; `converged` is True only for the stops in
     `fitting.driver.SUCCESS` (a solver convergence test or a plateau), never for
     `"max_steps"`, `"nan"`, `"diverged"` or `"interrupted"`.
@@ -144,6 +144,13 @@ class FitResult:
               else np.full(len(params.labels), np.nan))
         return {name: Estimate(np.asarray(values[name]), np.asarray(se[sl]), params.labels[sl])
                 for name, sl in params.leaf_slices().items()}
+
+    @property
+    def winner(self) -> int | None:
+        """The index in `finalists` of the one this result is (None without multi-start)."""
+        if not self.finalists:
+            return None
+        return min(range(len(self.finalists)), key=lambda i: _rank(self.finalists[i].loss))
 
     @property
     def converged(self) -> bool:
@@ -234,6 +241,11 @@ def _schedule(schedule, objective: Objective, steps: int) -> list[tuple[float, f
     if not stages:
         raise ValueError("fit(schedule=...) must have at least one stage")
     return stages
+
+
+def _rank(loss: float) -> tuple:
+    """Sort key of the finalists: the lowest final loss first, a non-finite one last."""
+    return (not np.isfinite(loss), loss)
 
 
 class Finalist(NamedTuple):
@@ -374,8 +386,7 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
             if run.stopped == "interrupted":
                 break
         finalists = tuple(Finalist(i, run.loss, run.steps, run.stopped) for i, run in runs)
-        chosen = min((run for _, run in runs), key=lambda run: (not np.isfinite(run.loss),
-                                                                 run.loss))
+        chosen = min((run for _, run in runs), key=lambda run: _rank(run.loss))
         if runs[-1][1].stopped == "interrupted":
             chosen.stopped, chosen.result = "interrupted", runs[-1][1].result
     y, last, stopped, result = chosen.y, chosen.last, chosen.stopped, chosen.result

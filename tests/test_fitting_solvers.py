@@ -116,6 +116,7 @@ def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(pro
     assert losses[0] > min(losses[1:])  # spoiled
     best = int(np.argmin(losses))
     assert best != 0 and result.loss == losses[best]
+    assert result.winner == best
     assert result.steps == result.finalists[best].steps
     # the history is the winner's: it starts at the winner's start point and loss
     assert result.losses[0] == pytest.approx(result.start_losses[order[best]], rel=1e-9)
@@ -128,7 +129,7 @@ def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(pro
     # keep=1 (the default): one finalist, the best start
     single = ft.fit_objective(objective, starts=starts, start_steps=1, steps=1,
                               uncertainty=False, progress=False)
-    assert [f.start for f in single.finalists] == [int(order[0])]
+    assert [f.start for f in single.finalists] == [int(order[0])] and single.winner == 0
 
 
 @pytest.mark.parametrize("keep, starts, message", [

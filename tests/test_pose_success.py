@@ -173,7 +173,8 @@ def test_each_method_fits_as_documented(monkeypatch):
         calls[method] = dict(kw, target=targets[0])
         finalists = tuple(ft.Finalist(i, 0.0, 5, "converged") for i in range(kw.get("keep", 1)))
         return types.SimpleNamespace(scene=dataclasses.replace(initial, model=target_pose),
-                                     steps=5, finalists=finalists if "starts" in kw else ())
+                                     steps=5, finalists=finalists if "starts" in kw else (),
+                                     winner=0 if "starts" in kw else None)
 
     monkeypatch.setattr(ft, "fit", fake_fit)
     scene = ps.scene_for(ps.mesh("builtin"), 16)

@@ -249,7 +249,7 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec 
             _finite(v) for v in np.asarray(result.start_losses).tolist()],
         multistart_finalists=[OrderedDict(start=f.start, loss=_finite(f.loss), steps=f.steps,
                                           stopped=f.stopped)
-                              for f in getattr(result, "finalists", ())] or None,
+                              for f in result.finalists] or None,
         renders={k: p.name for k, p in paths.items() if k != "scene"},
         fitted_scene=paths["scene"].name if "scene" in paths else None,
     )
