@@ -3,7 +3,7 @@ size of the initial rotation error, for several fitting methods.
 
     python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
         [--methods lm-soft,lm-anneal,lm-sigma,lm-pyramid,lm-hard,adam,multistart,multistart24,
-                   multistart24-keep3]
+                   multistart24-keep3,multistart60-keep3]
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
     python -m benchmarks.pose_success --merge RUN.json [RUN.json ...] -o DIR
@@ -37,6 +37,8 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
 * `multistart24-keep3`: the same, but the 3 best starts after the 6 steps each continue
   through the whole schedule and the lowest final loss wins (`fitting.fit(keep=3)`): at σ =
   3e-3 on the coarsest pyramid level a near-symmetric wrong pose can lead after 6 steps.
+* `multistart60-keep3`: the same from the 60 rotations of the icosahedral group (every
+  rotation lies within 44.3° of one of them, 45 % within 30°; the cube's 24: 62.7°, 18 %).
 
 `METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
 colours compared faded to the background where the coverage is below 1/2, and the target
@@ -73,7 +75,7 @@ import numpy as np
 
 LEVELS = ("15", "30", "60", "90", "uniform")
 METHODS = ("lm-soft", "lm-anneal", "lm-sigma", "lm-pyramid", "lm-hard", "adam", "multistart",
-           "multistart24", "multistart24-keep3")
+           "multistart24", "multistart24-keep3", "multistart60-keep3")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -192,6 +194,14 @@ def _cube_group() -> np.ndarray:
     return Rotation.create_group("O").as_rotvec()
 
 
+def _icosahedral_group() -> np.ndarray:
+    """Rotation vectors of the 60 rotations of the icosahedron (scipy's group "I"): every
+    rotation is within 44.3° of one of them."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.create_group("I").as_rotvec()
+
+
 def parse_method(method: str) -> tuple[str, bool]:
     """`METHOD[+fade]` -> `(METHOD, fade)`; a ValueError names an unknown method or option."""
     base, plus, option = method.partition("+")
@@ -245,8 +255,9 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
                    schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
                    uncertainty=False)
-    else:  # multistart, multistart24[-keep3] (parse_method refused anything else)
-        rotations = _cube_starts() if method == "multistart" else _cube_group()
+    else:  # multistart, multistart24[-keep3], multistart60-keep3 (parse_method refused others)
+        rotations = {"multistart": _cube_starts, "multistart60-keep3": _icosahedral_group}.get(
+            method, _cube_group)()
         ys = np.zeros((len(rotations), 6))
         ys[:, :3] = rotations
         starts = len(ys)
@@ -451,10 +462,8 @@ def main(argv=None) -> int:
                    help="write the outputs of earlier runs' rows instead of running")
     args = p.parse_args(argv)
     if args.start_coverage:
-        from scipy.spatial.transform import Rotation
-
         grids = {"multistart (8)": _cube_starts(), "multistart24 (cube group)": _cube_group(),
-                 "60 (icosahedral group)": Rotation.create_group("I").as_rotvec()}
+                 "multistart60 (icosahedral group)": _icosahedral_group()}
         for name, rotvecs in grids.items():
             c = start_coverage(rotvecs)
             print(f"{name}: nearest start at most {c['max']:.1f}°, median {c['median']:.1f}°; "
