@@ -3,7 +3,7 @@ size of the initial rotation error, for several fitting methods.
 
     python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
         [--methods lm-soft,lm-anneal,lm-sigma,lm-pyramid,lm-hard,adam,multistart,multistart24,
-                   multistart24-keep3,multistart60-keep3]
+                   multistart24-keep3,multistart60-keep3,multistart60-keep3-s4]
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
     python -m benchmarks.pose_success --merge RUN.json [RUN.json ...] -o DIR
@@ -39,6 +39,9 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
   3e-3 on the coarsest pyramid level a near-symmetric wrong pose can lead after 6 steps.
 * `multistart60-keep3`: the same from the 60 rotations of the icosahedral group (every
   rotation lies within 44.3° of one of them, 45 % within 30°; the cube's 24: 62.7°, 18 %).
+* `multistart60-keep3-s4`: the same with the 6 first steps on a pixel grid 4× coarser
+  (`fitting.fit(start_scale=4)`: 16² for 64² images, 16× fewer pixels); only the 3
+  finalists render at full size.
 
 `METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
 colours compared faded to the background where the coverage is below 1/2, and the target
@@ -48,8 +51,9 @@ background's softmax weight vanishes for γ = 1e-3), a discontinuity of the loss
 that stalls Levenberg–Marquardt when the target's silhouette is elsewhere.
 
 Renders per fit: `lm-*` and `multistart*` count one render per residual evaluation and one per
-Jacobian column (6) per step (every start's and every finalist's steps); Adam one render and
-one backward pass (about 3 renders) per step. Each trial's row records, for the multi-starts,
+Jacobian column (6) per step (every start's and every finalist's steps; `-s4`'s start
+renders, of 16× fewer pixels, count as one each too); Adam one render and one backward pass
+(about 3 renders) per step. Each trial's row records, for the multi-starts,
 `winner`: the rank, by loss after the first steps, of the start that won (0: the best).
 Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png` (success rate
 against the perturbation), each atomically. `--merge` runs nothing: it writes the same three
@@ -75,7 +79,7 @@ import numpy as np
 
 LEVELS = ("15", "30", "60", "90", "uniform")
 METHODS = ("lm-soft", "lm-anneal", "lm-sigma", "lm-pyramid", "lm-hard", "adam", "multistart",
-           "multistart24", "multistart24-keep3", "multistart60-keep3")
+           "multistart24", "multistart24-keep3", "multistart60-keep3", "multistart60-keep3-s4")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -255,15 +259,16 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
                    schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
                    uncertainty=False)
-    else:  # multistart, multistart24[-keep3], multistart60-keep3 (parse_method refused others)
-        rotations = {"multistart": _cube_starts, "multistart60-keep3": _icosahedral_group}.get(
-            method, _cube_group)()
+    else:  # multistart, multistart24[-keep3], multistart60-keep3[-s4] (parse_method refused
+        # others)
+        rotations = (_cube_starts if method == "multistart" else _icosahedral_group
+                     if method.startswith("multistart60") else _cube_group)()
         ys = np.zeros((len(rotations), 6))
         ys[:, :3] = rotations
         starts = len(ys)
         r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
-                   starts=ys, start_steps=6, keep=3 if method.endswith("-keep3") else 1,
-                   **options)
+                   starts=ys, start_steps=6, keep=3 if "-keep3" in method else 1,
+                   start_scale=4 if method.endswith("-s4") else 1, **options)
     seconds = time.perf_counter() - start
     deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)
     per_step = 3 if method == "adam" else 7

@@ -13,6 +13,7 @@ coordinates `(u + 0.5, v + 0.5)`, i.e. exactly on pixel `(row = v, col = u)`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -81,6 +82,32 @@ class AbstractCamera(eqx.Module):
         direction = world[3] == 0
         scale = jnp.where(direction, jnp.linalg.norm(world[:3]), world[3])
         return world / scale
+
+    def downscaled(self, factor: int):
+        """The same camera on a pixel grid `factor` times coarser: the image is `width /
+        factor` × `height / factor` pixels, each covering a `factor` × `factor` block of the
+        original, and a point's window coordinates divide by `factor` (depth unchanged), so a
+        render is the original's view sampled at the blocks' centres. Used for the start phase
+        of a multi-start fit (`fitting.fit(start_scale=...)`).
+
+        **Arguments:**
+
+        - `factor`: a positive int that divides `width` and `height`.
+
+        **Returns:** a camera of the same type. The view and projection (NDC) are unchanged;
+        `OpenCVCamera` rescales its pixel-unit intrinsics to keep them so.
+        """
+        if not isinstance(factor, int) or isinstance(factor, bool) or factor < 1:
+            raise ValueError(f"downscaled(factor=...) must be a positive int; got {factor!r}")
+        if self.width % factor or self.height % factor:
+            raise ValueError(f"downscaled(factor={factor}): the image size {self.width}x"
+                             f"{self.height} is not divisible by {factor}")
+        return self._with_size(self.width // factor, self.height // factor, factor)
+
+    def _with_size(self, width: int, height: int, factor: int):
+        # Width and height enter every other camera's projection through the aspect ratio
+        # only, which an integer factor keeps; `OpenCVCamera` overrides this.
+        return dataclasses.replace(self, width=width, height=height)
 
     def to_opencv(self):
         """`(K, R, t)` of this (perspective) camera in OpenCV's conventions."""
@@ -414,6 +441,13 @@ class OpenCVCamera(AbstractCamera):
         pose = jnp.eye(4, dtype=K.dtype).at[:3, :3].set(R).at[:3, 3].set(t)
         return cls(jnp.stack([K[0, 0], K[1, 1]]), jnp.stack([K[0, 2], K[1, 2]]), pose,
                    skew=K[0, 1], width=width, height=height, near=near, far=far)
+
+    def _with_size(self, width: int, height: int, factor: int):
+        # NDC x = 2·fx/W · x/z − 2·s/W · y/z + 1 − (2·cx + 1)/W (and likewise y) is unchanged
+        # by W → W/f with fx, s → ·/f and cx + 1/2 → (cx + 1/2)/f.
+        return OpenCVCamera(self.focal / factor, (self.principal + 0.5) / factor - 0.5,
+                            self.world_to_camera, skew=self.skew / factor, width=width,
+                            height=height, near=self.near, far=self.far)
 
     @property
     def K(self) -> Float[Array, "3 3"]:

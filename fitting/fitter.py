@@ -20,6 +20,9 @@ compiled step, the starts spread over every visible device and `jax.lax.map` ove
 device's starts; `driver.run_batch`) for `start_steps` steps, and the `keep` best (default 1)
 continue, one after another, through the whole schedule; the lowest final loss wins (a
 start's early loss can favour a near-symmetric wrong pose that the finer stages expose).
+With `start_scale=f` those first steps render every view on a pixel grid `f` times coarser
+(`Objective.downscaled`: the cameras' `downscaled(f)`, the targets' `f × f` block means),
+`f²` times fewer pixels, and only the finalists render at full size.
 The fragment capacity is grown (never shrunk) to what the schedule's largest σ needs at the
 start; an overflow during the fit re-plans it (with `margin`) where it happened and resumes.
 """
@@ -309,8 +312,8 @@ def _run_stages(obj: Objective, solver_obj, y, stages, margin: float,
 @driver.interruptible()  # Ctrl-C stops between steps (a context manager used as decorator)
 def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                   schedule: Sequence | None = None, y0=None, starts=None,
-                  start_steps: int = 10, keep: int = 1, spread=0.1, seed: int = 0,
-                  patience: int = 10,
+                  start_steps: int = 10, keep: int = 1, start_scale: int = 1, spread=0.1,
+                  seed: int = 0, patience: int = 10,
                   min_improvement: float = 1e-5, loss_rtol: float = 0.0,
                   frame_every: int = 1, progress: bool | None = None,
                   uncertainty: bool = True, margin: float = 1.25,
@@ -321,8 +324,8 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     `patience`/`min_improvement`
     stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
     the stage's first loss. `callback(step, y, loss, aux)` runs after every step (with
-    `keep > 1`, every finalist's steps in turn). `starts`, `start_steps`, `keep`, `spread`,
-    `seed`: multi-start (module docstring). With `uncertainty` (the default) the standard
+    `keep > 1`, every finalist's steps in turn). `starts`, `start_steps`, `keep`,
+    `start_scale`, `spread`, `seed`: multi-start (module docstring). With `uncertainty` (the default) the standard
     errors are computed at the end and their checks are issued as warnings
     (`fitting.IdentifiabilityWarning` when the targets do not determine some parameters
     separately, `fitting.NoiseModelWarning` when the residuals are far from the noise the
@@ -347,6 +350,14 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     if keep > (1 if ys is None else len(ys)):
         raise ValueError(f"fit(keep={keep}) needs at least {keep} starts; got "
                          f"{'none' if ys is None else len(ys)} (fit(starts=...))")
+    if not isinstance(start_scale, int) or isinstance(start_scale, bool) or start_scale < 1:
+        raise ValueError(f"fit(start_scale=...) must be a positive int; got {start_scale!r}")
+    if start_scale > 1 and ys is None:
+        raise ValueError(f"fit(start_scale={start_scale}) scales a multi-start's first steps: "
+                         f"it needs starts (fit(starts=...))")
+    # The coarse grid's objective (refuses a size that start_scale does not divide, before
+    # anything compiles).
+    coarse = objective.downscaled(start_scale, margin=margin) if start_scale > 1 else None
     # Enough fragment slots for the largest σ of the schedule (only grows: no recompilation
     # when the objective's own capacity suffices).
     sigma_max, gamma_max, _ = max(stages)
@@ -354,13 +365,16 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
         y_init if ys is None else ys, margin, grow_only=True)
     if ys is not None:
         sigma, gamma, _ = stages[0]
-        obj = obj.with_soft(sigma, gamma)
+        first = (obj.with_soft(sigma, gamma) if coarse is None
+                 else coarse.with_soft(sigma, gamma).replan(ys, margin))
         for _ in range(3):
-            batch = driver.run_batch(obj, solver_obj, ys, max_steps=start_steps,
+            batch = driver.run_batch(first, solver_obj, ys, max_steps=start_steps,
                                      progress=progress)
             if batch.stopped != "overflow":
                 break
-            obj = obj.replan(np.concatenate([ys, batch.overflow_y]), 2 * margin)
+            first = first.replan(np.concatenate([ys, batch.overflow_y]), 2 * margin)
+        if coarse is None:
+            obj = first
         start_losses = np.asarray(batch.loss)
     background = []
 

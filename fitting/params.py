@@ -321,6 +321,31 @@ class Params(eqx.Module):
         return jnp.concatenate([(_deviation(p.centre, values[p.index]) * p.scale)
                                 .astype(self.dtype) for p in self.priors])
 
+    def downscaled(self, factor: int) -> Params:
+        """The same free parameters (same `y`) seen on pixel grids `factor` times coarser:
+        every camera `camera.downscaled(factor)` (the scene's own and the targets').
+
+        The scene's camera must be a field of a `diffrast.Scene` tree (not made by `build`),
+        and no free leaf may be a pixel-unit intrinsic of an `OpenCVCamera` (focal, principal,
+        skew), which a coarser grid rescales, so that a value of `y` means the same on both
+        grids."""
+        cameras = tuple(None if c is None else c.downscaled(factor) for c in self.cameras)
+        tree = self.tree
+        if None in self.cameras:
+            if not isinstance(tree, dr.Scene):
+                raise ValueError("Params.downscaled: the scene's camera is made by `build`; "
+                                 "give every target its own camera (Target(camera=...))")
+            if isinstance(tree.camera, dr.OpenCVCamera):
+                pixel = [path_label(p) for p in self.paths if path_label(p).split(".")[:2] in
+                         (["camera", "focal"], ["camera", "principal"], ["camera", "skew"])]
+                if pixel:
+                    raise ValueError(f"Params.downscaled: free {', '.join(pixel)} are in pixels "
+                                     f"of the full-size image; a coarser grid would change "
+                                     f"what y means (free them only at full size)")
+            tree = eqx.tree_at(lambda t: t.camera, tree, tree.camera.downscaled(factor))
+        return Params(tree, cameras, self.reparams, self.paths, self.names, self.build,
+                      self.dtype, self.priors)
+
     def view_cameras(self) -> tuple:
         """The camera of every target at the initial values."""
         cam = self.build(self.tree).camera

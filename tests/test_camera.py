@@ -161,3 +161,49 @@ def test_in_pixels_maps_the_photometric_stereo_frame():
     np.testing.assert_allclose(cam.viewer, [0.0, 0.0, 1.0, 0.0], atol=1e-15)
     with pytest.raises(ValueError, match="depth"):
         dr.OrthographicCamera.in_pixels(40, 30, depth=0.0)
+
+
+@pytest.mark.parametrize("name", list(_cameras()))
+def test_downscaled_divides_window_coordinates(name):
+    """`camera.downscaled(f)`: the same view on a grid `f` times coarser — every point's
+    window x, y divide by `f`, its depth is unchanged, the type is kept."""
+    cam = _cameras()[name]
+    X = jnp.asarray(np.random.default_rng(2).normal(0.0, 0.4, (25, 3)))
+    for f in (2, 5) if cam.width % 5 == 0 and cam.height % 5 == 0 else (2,):
+        small = cam.downscaled(f)
+        assert type(small) is type(cam)
+        assert (small.width, small.height) == (cam.width // f, cam.height // f)
+        full, coarse = np.asarray(dr.project(cam, X)), np.asarray(dr.project(small, X))
+        np.testing.assert_allclose(coarse[:, :2], full[:, :2] / f, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(coarse[:, 2], full[:, 2], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(small.viewer, cam.viewer, atol=1e-12)
+
+
+def test_downscaled_render_samples_the_block_centres():
+    """With an odd factor a coarse pixel's centre is the centre pixel of its block: the hard
+    render on the grid 3× coarser is the full render's every third pixel (rows and columns
+    1, 4, 7, …), here through an OpenCV camera, whose intrinsics the coarser grid rescales."""
+    K = np.array([[62.0, 0.4, 23.2], [0.0, 59.0, 17.9], [0.0, 0.0, 1.0]])
+    R = Rotation.from_rotvec([0.2, -0.3, 0.1]).as_matrix()
+    cam = dr.OpenCVCamera.from_K(K, R, np.array([0.05, -0.02, 3.0]), width=48, height=36)
+    scene = dr.Scene(dr.default_object(dtype=jnp.float64), cam,
+                     (dr.AmbientLight(intensity=0.3), dr.PointLight(jnp.array([2.0, 3.0, 4.0]))),
+                     dr.Material())
+    settings = dr.RenderSettings(mode="hard")
+    full = dr.render(scene, settings)
+    coarse = dr.render(dr.Scene(scene.mesh, cam.downscaled(3), scene.lights, scene.material),
+                       settings)
+    assert coarse.rgb.shape == (12, 16, 3)
+    np.testing.assert_array_equal(coarse.alpha, full.alpha[1::3, 1::3])
+    assert 0.2 < float(coarse.alpha.mean()) < 0.9  # the object covers part of the image
+    np.testing.assert_allclose(coarse.rgb, full.rgb[1::3, 1::3], atol=1e-10)
+
+
+def test_downscaled_refuses_a_factor_that_does_not_divide_the_size():
+    cam = dr.PerspectiveCamera(np.ones(3), np.zeros(3), width=30, height=20)
+    for bad in (0, -2, True):
+        with pytest.raises(ValueError, match="positive int"):
+            cam.downscaled(bad)
+    with pytest.raises(ValueError, match="30x20 is not divisible by 3"):
+        cam.downscaled(3)
+    assert cam.downscaled(1) == cam

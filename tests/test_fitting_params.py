@@ -325,6 +325,35 @@ def test_a_custom_tree_with_build():
     np.testing.assert_allclose(s.model[1, 3] - tree["scene"].model[1, 3], 0.25)
 
 
+def test_downscaled_params_keep_y_and_refuse_what_a_coarser_grid_would_change(scene):
+    """`Params.downscaled(f)`: every camera downscaled, the same `y` moves the same leaves;
+    refused where `y` would change meaning (free pixel-unit OpenCV intrinsics) or where the
+    camera is made by `build`."""
+    other = dr.PerspectiveCamera(jnp.array([3.0, 0.0, 1.0]), jnp.zeros(3), width=24,
+                                 height=20)
+    params = ft.Params.create(scene, [ft.Free(lambda s: s.model, ft.Rigid),
+                                      ft.Free(lambda s: s.camera.fov_y, ft.LogScale)],
+                              cameras=[None, other])
+    small = params.downscaled(2)
+    y = jnp.asarray(np.random.default_rng(0).normal(0.0, 0.1, params.size))
+    for a, b in zip(params.bind(y), small.bind(y)):
+        assert (b.camera.width, b.camera.height) == (a.camera.width // 2, a.camera.height // 2)
+        np.testing.assert_allclose(b.model, a.model, atol=1e-12)
+        np.testing.assert_allclose(b.camera.projection, a.camera.projection, atol=1e-12)
+    assert small.names == params.names and small.size == params.size
+    K = np.array([[30.0, 0.0, 11.5], [0.0, 30.0, 9.5], [0.0, 0.0, 1.0]])
+    cv = dataclasses.replace(scene, camera=dr.OpenCVCamera.from_K(
+        K, np.eye(3), np.array([0.0, 0.0, 4.0]), width=24, height=20))
+    ft.Params.create(cv, ft.Free(lambda s: s.model, ft.Rigid)).downscaled(2)  # a pose: fine
+    with pytest.raises(ValueError, match="camera.focal are in pixels"):
+        ft.Params.create(cv, ft.Free(lambda s: s.camera.focal, ft.LogScale)).downscaled(2)
+    tree = {"scene": scene, "lift": jnp.asarray(0.0)}
+    with pytest.raises(ValueError, match="made by `build`"):
+        ft.Params.create(tree, ft.Free(lambda t: t["lift"]), build=_lifted).downscaled(2)
+    ft.Params.create(tree, ft.Free(lambda t: t["lift"]), build=_lifted,
+                     cameras=[other]).downscaled(2)  # every target has its own camera: fine
+
+
 def _lifted(tree):
     return dataclasses.replace(tree["scene"], model=tree["scene"].model.at[1, 3].add(
         tree["lift"]))

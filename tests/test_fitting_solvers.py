@@ -141,6 +141,67 @@ def test_keep_is_validated(problem, keep, starts, message):
         ft.fit_objective(objective, starts=starts, keep=keep, steps=1, progress=False)
 
 
+def test_start_scale_runs_the_first_steps_on_a_coarser_grid(problem, monkeypatch):
+    """`start_scale=2`: the starts' first steps see 16² block means of the 32² target through
+    cameras downscaled by 2; the finalist continues at full size; the start at the truth
+    still wins."""
+    params, objective, y_init, target = problem
+    seen, real = {}, ft.driver.run_batch
+
+    def spy(obj, *args, **kw):
+        seen["batch"] = obj
+        return real(obj, *args, **kw)
+
+    monkeypatch.setattr(ft.driver, "run_batch", spy)
+    starts = np.stack([y_init, np.zeros(params.size)])
+    result = ft.fit_objective(objective, starts=starts, start_steps=2, steps=2,
+                              start_scale=2, uncertainty=False, progress=False)
+    coarse = seen["batch"]
+    means = np.asarray(target).reshape(16, 2, 16, 2, 3).mean(axis=(1, 3))  # numpy's block means
+    np.testing.assert_allclose(coarse.targets[0].rgb, means, atol=1e-15)
+    assert [(c.width, c.height) for c in coarse.params.view_cameras()] == [(16, 16)]
+    assert coarse.settings.capacity <= objective.settings.capacity  # planned for 16²
+    assert int(np.argmin(result.start_losses)) == 1
+    assert [r.shape for r in result.renders] == [(SIZE, SIZE, 3)]  # the finalist: full size
+    assert result.loss <= 1e-20
+
+
+def test_downscaled_objective_keeps_the_loss_but_the_pyramid_levels(problem):
+    """`Objective.downscaled`: block-mean masks, quantisation dropped, the pyramid's coarsest
+    level kept (levels lowered by log2 of the factor, at least 1), every other loss field
+    equal."""
+    import dataclasses
+
+    params, objective, _, target = problem
+    mask = (np.arange(SIZE * SIZE).reshape(SIZE, SIZE) % 3 == 0).astype(float)
+    loss = ft.LossConfig(0.7, 0.3, pyramid_levels=3, robust="huber", robust_scale=0.05,
+                         fade=True, dtype=jnp.float64)
+    quantised = ft.Target(np.round(np.asarray(target) * 255).astype(np.uint8), mask)
+    obj = ft.Objective(params, [quantised], objective.settings, loss)
+    for factor, levels in ((2, 2), (4, 1), (8, 1)):
+        small = obj.downscaled(factor)
+        n = SIZE // factor
+        want = mask.reshape(n, factor, n, factor).mean(axis=(1, 3))
+        np.testing.assert_allclose(small.targets[0].mask, want, atol=1e-15)
+        assert float(small.targets[0].step) == 0.0 and float(obj.targets[0].step) > 0
+        assert small.loss.pyramid_levels == levels
+        for f in dataclasses.fields(ft.LossConfig):
+            if f.name != "pyramid_levels":
+                assert np.all(np.asarray(getattr(small.loss, f.name))
+                              == np.asarray(getattr(loss, f.name))), f.name
+        assert small.num_residuals == 3 * sum((-(-n // 2**k)) ** 2 for k in range(levels)) \
+            + n * n
+
+
+@pytest.mark.parametrize("scale, starts, message", [
+    (0, 2, "must be a positive int"), (True, 2, "must be a positive int"),
+    (3, 2, "32x32 is not divisible by 3"), (2, None, "needs starts")])
+def test_start_scale_is_validated(problem, scale, starts, message):
+    _, objective, _, _ = problem
+    with pytest.raises(ValueError, match=message):
+        ft.fit_objective(objective, starts=starts, start_scale=scale, steps=1, progress=False)
+
+
 @pytest.mark.slow
 def test_random_starts_are_seeded(problem):
     _, objective, y_init, _ = problem
