@@ -321,11 +321,11 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     """Fit an `Objective`'s free parameters (`fit` builds the objective and calls this).
 
     `solver` is a solver object (see `as_solver`; default Levenberg–Marquardt).
-    `patience`/`min_improvement`
-    stop a stage early on a plateau, `loss_rtol` once the loss falls below that fraction of
-    the stage's first loss. `callback(step, y, loss, aux)` runs after every step (with
-    `keep > 1`, every finalist's steps in turn). `starts`, `start_steps`, `keep`,
-    `start_scale`, `spread`, `seed`: multi-start (module docstring). With `uncertainty` (the default) the standard
+    `patience`/`min_improvement` stop a stage early on a plateau, `loss_rtol` once the loss
+    falls below that fraction of the stage's first loss. `callback(step, y, loss, aux)` runs
+    after every step (with `keep > 1`, every finalist's steps in turn). `starts`,
+    `start_steps`, `keep`, `start_scale`, `spread`, `seed`: multi-start (module docstring).
+    With `uncertainty` (the default) the standard
     errors are computed at the end and their checks are issued as warnings
     (`fitting.IdentifiabilityWarning` when the targets do not determine some parameters
     separately, `fitting.NoiseModelWarning` when the residuals are far from the noise the
