@@ -207,9 +207,9 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
                      "--free", "material", "--rtol", "1e-3", "--atol", "2e-5",
                      "--min-improvement", "0.01", "--patience", "4",
                      "--silhouette-weight", "0", "--fade", "--starts", "4", "--keep", "2",
-                     "-o", str(tmp_path / "o")])
+                     "--start-scale", "2", "-o", str(tmp_path / "o")])
     assert code == 1 and "stop here" in capsys.readouterr().err
-    assert (seen["starts"], seen["keep"]) == (4, 2)
+    assert (seen["starts"], seen["keep"], seen["start_scale"]) == (4, 2, 2)
     assert (seen["rtol"], seen["atol"]) == (1e-3, 2e-5)
     assert (seen["min_improvement"], seen["patience"]) == (0.01, 4)
     assert seen["silhouette_weight"] == 0.0 and seen["fade"] is True
@@ -219,7 +219,7 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
     capsys.readouterr()
     assert (seen["rtol"], seen["atol"], seen["min_improvement"]) == (1e-6, 1e-8, 1e-5)
     assert seen["silhouette_weight"] == pytest.approx(0.1) and seen["fade"] is False
-    assert (seen["starts"], seen["keep"]) == (None, 1)
+    assert (seen["starts"], seen["keep"], seen["start_scale"]) == (None, 1, 1)
     seen.clear()  # more finalists than starts: a one-line usage error before anything runs
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      "--free", "material", "--starts", "2", "--keep", "3",
@@ -227,6 +227,16 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
     err = capsys.readouterr().err
     assert code == 2 and not seen and len(err.strip().splitlines()) == 1
     assert "--keep 3 needs at least as many --starts (got 2)" in err, err
+    for extra, message in ((["--start-scale", "2"], "--start-scale 2 scales the first steps "
+                            "of a multi-start: it needs --starts K"),
+                           (["--starts", "2", "--start-scale", "7"], "which --start-scale 7 "
+                            "does not divide")):
+        code = cli.main(["fit", str(files / "initial.toml"), "--target",
+                         str(files / "target.png"), "--free", "material", *extra,
+                         "-o", str(tmp_path / "o")])
+        err = capsys.readouterr().err
+        assert code == 2 and not seen and len(err.strip().splitlines()) == 1, err
+        assert message in err, err
 
 
 @pytest.mark.parametrize("free, sigma", [

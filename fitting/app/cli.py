@@ -7,8 +7,8 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
-[--starts K [--keep K2]] [--patience N] [--min-improvement F] [--rtol R] [--atol A]
-[--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L] [--robust l2|huber|cauchy]
+[--starts K [--keep K2] [--start-scale F]] [--patience N] [--min-improvement F] [--rtol R]
+[--atol A] [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L] [--robust l2|huber|cauchy]
 [--silhouette-weight W] [--fade] [--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto]
 [--display-gamma G] -o OUTDIR`
 
@@ -21,7 +21,9 @@ auto` fits in soft mode when the pose or the camera is free (silhouettes need it
 scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
 perturbations from `--seed`) together, spread over every visible device
 (`fitting.driver.run_batch`; one after another on each), and keeps the best; `--keep K2`
-carries the K2 best through the whole fit and keeps the lowest final loss (`fit(keep=...)`).
+carries the K2 best through the whole fit and keeps the lowest final loss (`fit(keep=...)`);
+`--start-scale F` runs the starts' first steps on images F times smaller (`fit(start_scale=...)`;
+F must divide every target's width and height).
 
 Prior (MAP): `--prior-pose DEG,UNITS --noise S` adds a Gaussian prior on the free pose,
 centred on the scene file's pose (`fitting.Prior` on the `Rigid` leaf): `DEG` the standard
@@ -136,6 +138,8 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
                    help="multi-start: K initial guesses, run together (1)")
     p.add_argument("--keep", type=int_at_least(1), default=1, metavar="K2",
                    help="multi-start: carry the K2 best starts through the whole fit (1)")
+    p.add_argument("--start-scale", type=int_at_least(1), default=1, metavar="F",
+                   help="multi-start: the starts' first steps on images F times smaller (1)")
     p.add_argument("--mode", choices=("auto", "hard", "soft"), default="auto",
                    help="render mode while fitting (auto: soft when pose/camera is free)")
     p.add_argument("--sigma", type=positive_float, metavar="S",
@@ -286,6 +290,9 @@ def _inputs(args):
     if args.keep > args.starts:
         raise UsageError(f"--keep {args.keep} needs at least as many --starts (got "
                          f"{args.starts})")
+    if args.start_scale > 1 and args.starts == 1:
+        raise UsageError(f"--start-scale {args.start_scale} scales the first steps of a "
+                         f"multi-start: it needs --starts K (K > 1)")
     spec = sf.load_scene_file(args.scene)
     if args.camera and len(args.camera) != len(args.target):
         raise UsageError(f"give one --camera per --target ({len(args.target)} targets, "
@@ -299,6 +306,9 @@ def _inputs(args):
             source = args.camera[k] if args.camera else args.scene
             raise UsageError(f"{path}: target image is {w}x{h} but its camera ({source}) "
                              f"renders {cam.width}x{cam.height}; the sizes must match")
+        if w % args.start_scale or h % args.start_scale:
+            raise UsageError(f"{path}: target image is {w}x{h}, which --start-scale "
+                             f"{args.start_scale} does not divide")
         targets.append(image)
     return spec, cameras, targets  # uint8 / uint16 arrays
 
@@ -360,7 +370,8 @@ def run_fit(args: argparse.Namespace) -> int:
                                            fade=args.fade),
                         steps=args.steps, seed=args.seed, patience=args.patience,
                         min_improvement=args.min_improvement,
-                        starts=args.starts if args.starts > 1 else None, keep=args.keep)
+                        starts=args.starts if args.starts > 1 else None, keep=args.keep,
+                        start_scale=args.start_scale)
     found = _unique(noted + during + list(result.warnings))
     out = Path(args.output)
     try:
