@@ -179,6 +179,7 @@ def test_downscaled_divides_window_coordinates(name):
         np.testing.assert_allclose(small.viewer, cam.viewer, atol=1e-12)
 
 
+@pytest.mark.slow  # two render programs: kept out of the fast subset's budget
 def test_downscaled_render_samples_the_block_centres():
     """With an odd factor a coarse pixel's centre is the centre pixel of its block: the hard
     render on the grid 3× coarser is the full render's every third pixel (rows and columns
