@@ -102,7 +102,8 @@ class FitResult:
     `frames` uint8 renders of view 0 during the fit; `renders`/`initial_renders` RGB images
     per view at `y`/`y0`; `steps`, `stopped`, `result`, `solver`, `seconds`;
     `uncertainty` (`fitting.Uncertainty`, or None; its checks: `warnings`); `start_losses`
-    the multi-start losses; `finalists` the `keep` best starts carried through the whole
+    the multi-start losses after the first steps (with `start_scale > 1` on the coarser grid,
+    comparable with each other only); `finalists` the `keep` best starts carried through the whole
     schedule (`Finalist`: start index, final loss, steps, stop), the result being the one
     with the lowest final loss, `finalists[winner]` (empty without multi-start).
     `stopped` says why the fit ended; `converged` is True only for the stops in
