@@ -260,9 +260,9 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
                    schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
                    uncertainty=False)
     else:  # multistart, multistart24[-keep3], multistart60-keep3[-s4] (parse_method refused
-        # others)
-        rotations = (_cube_starts if method == "multistart" else _icosahedral_group
-                     if method.startswith("multistart60") else _cube_group)()
+        # others): the grid by the name's first part
+        rotations = {"multistart": _cube_starts, "multistart24": _cube_group,
+                     "multistart60": _icosahedral_group}[method.split("-")[0]]()
         ys = np.zeros((len(rotations), 6))
         ys[:, :3] = rotations
         starts = len(ys)
