@@ -356,9 +356,10 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     if start_scale > 1 and ys is None:
         raise ValueError(f"fit(start_scale={start_scale}) scales a multi-start's first steps: "
                          f"it needs starts (fit(starts=...))")
-    # The coarse grid's objective (refuses a size that start_scale does not divide, before
-    # anything compiles).
-    coarse = objective.downscaled(start_scale, margin=margin) if start_scale > 1 else None
+    # The coarse grid's objective at the first stage's σ, planned at the starts (refuses a
+    # size that start_scale does not divide before anything compiles).
+    coarse = (objective.with_soft(*stages[0][:2]).downscaled(start_scale, margin=margin, y=ys)
+              if start_scale > 1 else None)
     # Enough fragment slots for the largest σ of the schedule (only grows: no recompilation
     # when the objective's own capacity suffices).
     sigma_max, gamma_max, _ = max(stages)
@@ -366,8 +367,7 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
         y_init if ys is None else ys, margin, grow_only=True)
     if ys is not None:
         sigma, gamma, _ = stages[0]
-        first = (obj.with_soft(sigma, gamma) if coarse is None
-                 else coarse.with_soft(sigma, gamma).replan(ys, margin))
+        first = obj.with_soft(sigma, gamma) if coarse is None else coarse
         for _ in range(3):
             batch = driver.run_batch(first, solver_obj, ys, max_steps=start_steps,
                                      progress=progress)

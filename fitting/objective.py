@@ -266,16 +266,16 @@ class Objective(eqx.Module):
         settings = dataclasses.replace(self.settings, capacity=capacity)
         return Objective(self.params, self.targets, settings, self.loss)
 
-    def downscaled(self, factor: int, *, margin: float = 1.25) -> Objective:
+    def downscaled(self, factor: int, *, margin: float = 1.25, y=None) -> Objective:
         """This objective on images `factor` times smaller, for the same `y`: the cameras
         `camera.downscaled(factor)` (`Params.downscaled`), every target image and mask the
         mean of its `factor` × `factor` blocks (quantisation dropped: a mean is not on the
         target's grid), `pyramid_levels` lowered by `⌊log2 factor⌋` (at least 1) so the
         coarsest level keeps its size, the loss otherwise unchanged, and the fragment
-        capacity planned again at `y0` (with `margin`). A render on the coarser grid samples
-        the view at the blocks' centres. The multi-start's first steps use it
-        (`fit(start_scale=...)`); the values of its loss are not comparable with this
-        objective's."""
+        capacity planned again at `y` (`[n]` or a batch `[B n]`; default y0) with `margin`.
+        A render on the coarser grid samples the view at the blocks' centres. The
+        multi-start's first steps use it (`fit(start_scale=...)`); the values of its loss are
+        not comparable with this objective's."""
         params = self.params.downscaled(factor)  # validates factor against every view
 
         def blocks(image):
@@ -291,7 +291,8 @@ class Objective(eqx.Module):
                           pyramid_levels=max(1, cfg.pyramid_levels - (factor.bit_length() - 1)),
                           robust=cfg.robust, robust_scale=cfg.robust_scale, fade=cfg.fade,
                           dtype=cfg.rgb_weight.dtype)
-        return Objective(params, targets, self.settings, loss).replan(params.y0(), margin)
+        return Objective(params, targets, self.settings, loss).replan(
+            params.y0() if y is None else y, margin)
 
     def with_soft(self, sigma, gamma) -> Objective:
         """σ and γ replaced (same dtype, same static shape: no recompilation)."""
