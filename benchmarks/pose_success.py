@@ -3,7 +3,8 @@ size of the initial rotation error, for several fitting methods.
 
     python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
         [--methods lm-soft,lm-anneal,lm-sigma,lm-pyramid,lm-hard,adam,multistart,multistart24,
-                   multistart24-keep3,multistart60-keep3,multistart60-keep3-s4]
+                   multistart24-keep3,multistart60-keep3,multistart60-keep3-s4,
+                   multistart240-keep3-s4]
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
     python -m benchmarks.pose_success --merge RUN.json [RUN.json ...] -o DIR
@@ -42,6 +43,9 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
 * `multistart60-keep3-s4`: the same with the 6 first steps on a pixel grid 4× coarser
   (`fitting.fit(start_scale=4)`: 16² for 64² images, 16× fewer pixels); only the 3
   finalists render at full size.
+* `multistart240-keep3-s4`: the same from 240 rotations spread evenly over SO(3)
+  (`fitting.starts.rotation_starts(240)`: the identity and a Super-Fibonacci spiral; every
+  rotation within 37° of one of them, 98 % within 30°).
 
 `METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
 colours compared faded to the background where the coverage is below 1/2, and the target
@@ -79,7 +83,8 @@ import numpy as np
 
 LEVELS = ("15", "30", "60", "90", "uniform")
 METHODS = ("lm-soft", "lm-anneal", "lm-sigma", "lm-pyramid", "lm-hard", "adam", "multistart",
-           "multistart24", "multistart24-keep3", "multistart60-keep3", "multistart60-keep3-s4")
+           "multistart24", "multistart24-keep3", "multistart60-keep3", "multistart60-keep3-s4",
+           "multistart240-keep3-s4")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -259,10 +264,12 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
                    schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
                    uncertainty=False)
-    else:  # multistart, multistart24[-keep3], multistart60-keep3[-s4] (parse_method refused
-        # others): the grid by the name's first part
+    else:  # multistart, multistart24[-keep3], multistart60-keep3[-s4], multistart240-keep3-s4
+        # (parse_method refused others): the grid by the name's first part
         rotations = {"multistart": _cube_starts, "multistart24": _cube_group,
-                     "multistart60": _icosahedral_group}[method.split("-")[0]]()
+                     "multistart60": _icosahedral_group,
+                     "multistart240": lambda: ft.starts.rotation_starts(240),
+                     }[method.split("-")[0]]()
         ys = np.zeros((len(rotations), 6))
         ys[:, :3] = rotations
         starts = len(ys)
@@ -467,8 +474,11 @@ def main(argv=None) -> int:
                    help="write the outputs of earlier runs' rows instead of running")
     args = p.parse_args(argv)
     if args.start_coverage:
+        from fitting.starts import rotation_starts
+
         grids = {"multistart (8)": _cube_starts(), "multistart24 (cube group)": _cube_group(),
-                 "multistart60 (icosahedral group)": _icosahedral_group()}
+                 "multistart60 (icosahedral group)": _icosahedral_group(),
+                 "multistart240 (rotation_starts)": rotation_starts(240)}
         for name, rotvecs in grids.items():
             c = start_coverage(rotvecs)
             print(f"{name}: nearest start at most {c['max']:.1f}°, median {c['median']:.1f}°; "

@@ -13,8 +13,9 @@ a Gaussian `Prior`) →
 `objective` (`Target`s, `LossConfig`, `residual_fn(y, objective)`, with `losses`: masks,
 pyramid, robust) → `solvers` (optimistix solvers by name, for the command line) → `driver`
 (the step loop: progress, keep-best, stopping, multi-start) → `fitter` (`fit`,
-`fit_objective`, `FitResult`) → `uncertainty` (standard errors from JᵀJ). `synthetic` makes
-perturbations, pose errors and noise for experiments. `photoset` (`PhotoSet`, `fit_lights`)
+`fit_objective`, `FitResult`) → `uncertainty` (standard errors from JᵀJ). `starts` spreads
+a multi-start's rotations evenly over SO(3); `synthetic` makes perturbations, pose errors
+and noise for experiments. `photoset` (`PhotoSet`, `fit_lights`)
 fits one light per photo of a fixed scene (photometric-stereo calibration) with `block_lm`,
 Levenberg–Marquardt through the Schur complement for shared + per-item parameters. Files, terminals and reports live in
 the application layer `fitting.app` (the `diffrast` command), which this package never
@@ -24,6 +25,7 @@ imports; this package uses only diffrast's public API.
 from . import lie as lie
 from . import losses as losses
 from . import solvers as solvers
+from . import starts as starts
 from . import synthetic as synthetic
 from ._warnings import FitWarning as FitWarning
 from ._warnings import IdentifiabilityWarning as IdentifiabilityWarning
@@ -68,7 +70,7 @@ __all__ = [
     "Additive", "as_solver", "Aux", "block_lm", "BlockLMResult", "Estimate", "evaluate", "Finalist", "fit", "fit_objective",
     "FitResult", "fit_lights", "Free", "lambertian_lights", "lie", "LightSetFit", "Logit", "LogScale", "LossConfig", "losses", "make_solver",
     "Objective", "Params", "PhotoSet", "Prior", "render_views", "residual_fn", "Rigid", "scalar_fn", "SOLVERS",
-    "solvers", "standard_errors", "synthesize", "synthetic", "Target", "trace_count",
+    "solvers", "standard_errors", "starts", "synthesize", "synthetic", "Target", "trace_count",
     "Uncertainty", "UnitDirection",
 ]
 __all__ += ["FitWarning", "IdentifiabilityWarning", "NoiseModelWarning", "StartValueWarning"]

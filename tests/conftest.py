@@ -84,7 +84,7 @@ FAST_MODULES = frozenset({
     "test_bad_input.py", "test_camera.py", "test_clip.py", "test_io.py", "test_mesh.py",
     "test_matrix_stack.py", "test_primitives.py", "test_rotations.py", "test_scene_file.py",
     "test_scene_file_errors.py", "test_transforms.py", "test_fitting_lie.py",
-    "test_fitting_losses.py", "test_scene_graph.py", "test_layers.py",
+    "test_fitting_losses.py", "test_scene_graph.py", "test_layers.py", "test_fitting_starts.py",
 })
 
 

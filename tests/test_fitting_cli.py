@@ -220,6 +220,15 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
     assert (seen["rtol"], seen["atol"], seen["min_improvement"]) == (1e-6, 1e-8, 1e-5)
     assert seen["silhouette_weight"] == pytest.approx(0.1) and seen["fade"] is False
     assert (seen["starts"], seen["keep"], seen["start_scale"]) == (None, 1, 1)
+    seen.clear()  # the pose's rotations spread over SO(3): fitting.starts.pose_starts' rows
+    cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+              "--free", "material,pose", "--starts", "5", "--rotation-starts",
+              "-o", str(tmp_path / "o")])
+    capsys.readouterr()
+    ys = np.asarray(seen["starts"])
+    assert ys.shape == (5, 10) and not ys[0].any()  # pose (ω, v) first, then the material
+    np.testing.assert_allclose(ys[:, :3], ft.starts.rotation_starts(5))
+    assert not ys[:, 3:].any()
     seen.clear()  # more finalists than starts: a one-line usage error before anything runs
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      "--free", "material", "--starts", "2", "--keep", "3",
@@ -230,7 +239,11 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
     for extra, message in ((["--start-scale", "2"], "--start-scale 2 scales the first steps "
                             "of a multi-start: it needs --starts K"),
                            (["--starts", "2", "--start-scale", "7"], "which --start-scale 7 "
-                            "does not divide")):
+                            "does not divide"),
+                           (["--rotation-starts"], "--rotation-starts spreads the starts of a "
+                            "multi-start: it needs --starts K"),
+                           (["--starts", "3", "--rotation-starts"], "--rotation-starts needs "
+                            "one free pose with its rotation (--free pose or pose.rotation)")):
         code = cli.main(["fit", str(files / "initial.toml"), "--target",
                          str(files / "target.png"), "--free", "material", *extra,
                          "-o", str(tmp_path / "o")])

@@ -201,7 +201,7 @@ def test_each_method_fits_as_documented(monkeypatch):
     pyramid = {m: kw["loss"].pyramid_levels for m, kw in calls.items()}
     annealed = {m for m, kw in calls.items() if kw.get("schedule")}
     multi = {"multistart", "multistart24", "multistart24-keep3", "multistart60-keep3",
-             "multistart60-keep3-s4"}
+             "multistart60-keep3-s4", "multistart240-keep3-s4"}
     assert annealed == {"lm-anneal", "lm-sigma", "adam"} | multi
     assert {m for m, n in pyramid.items() if n > 1} == {"lm-anneal", "lm-pyramid", "adam"} | multi
     assert calls["lm-hard"]["settings"].mode == "hard"
@@ -212,17 +212,21 @@ def test_each_method_fits_as_documented(monkeypatch):
     assert len({tuple(np.round(r, 6).ravel()) for r in ico}) == 60  # 60 distinct rotations
     np.testing.assert_array_equal(calls["multistart60-keep3-s4"]["starts"],
                                   calls["multistart60-keep3"]["starts"])
+    spread = calls["multistart240-keep3-s4"]["starts"]  # the pose rotated, not moved
+    np.testing.assert_array_equal(spread[:, :3], ft.starts.rotation_starts(240))
+    assert spread.shape == (240, 6) and not spread[:, 3:].any()
     assert {m: kw.get("keep") for m, kw in calls.items() if m in multi} == {
         "multistart": 1, "multistart24": 1, "multistart24-keep3": 3, "multistart60-keep3": 3,
-        "multistart60-keep3-s4": 3}
+        "multistart60-keep3-s4": 3, "multistart240-keep3-s4": 3}
     assert {m: kw.get("start_scale") for m, kw in calls.items() if m in multi} == {
         "multistart": 1, "multistart24": 1, "multistart24-keep3": 1, "multistart60-keep3": 1,
-        "multistart60-keep3-s4": 4}
+        "multistart60-keep3-s4": 4, "multistart240-keep3-s4": 4}
     assert renders["lm-soft"] == 35 and renders["adam"] == 15
     assert renders["multistart24"] == 35 + 24 * 6 * 7
     assert renders["multistart24-keep3"] == 3 * 35 + 24 * 6 * 7
     assert renders["multistart60-keep3"] == 3 * 35 + 60 * 6 * 7
     assert renders["multistart60-keep3-s4"] == renders["multistart60-keep3"]  # 16x smaller
+    assert renders["multistart240-keep3-s4"] == 3 * 35 + 240 * 6 * 7
 
 
 def test_loss_jump_probe_compares_the_loss_with_its_linearisation(tmp_path, capsys):

@@ -7,10 +7,10 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
-[--starts K [--keep K2] [--start-scale F]] [--patience N] [--min-improvement F] [--rtol R]
-[--atol A] [--mode auto|hard|soft] [--sigma S] [--gamma G] [--pyramid L] [--robust l2|huber|cauchy]
-[--silhouette-weight W] [--fade] [--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto]
-[--display-gamma G] -o OUTDIR`
+[--starts K [--keep K2] [--start-scale F] [--rotation-starts]] [--patience N]
+[--min-improvement F] [--rtol R] [--atol A] [--mode auto|hard|soft] [--sigma S] [--gamma G]
+[--pyramid L] [--robust l2|huber|cauchy] [--silhouette-weight W] [--fade]
+[--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto] [--display-gamma G] -o OUTDIR`
 
 The scene file is the initial guess. Each `--target` is an 8/16-bit PNG or JPEG, RGB or RGBA
 (alpha = mask, which adds silhouette residuals of weight `--silhouette-weight`); with
@@ -23,7 +23,10 @@ perturbations from `--seed`) together, spread over every visible device
 (`fitting.driver.run_batch`; one after another on each), and keeps the best; `--keep K2`
 carries the K2 best through the whole fit and keeps the lowest final loss (`fit(keep=...)`);
 `--start-scale F` runs the starts' first steps on images F times smaller (`fit(start_scale=...)`;
-F must divide every target's width and height).
+F must divide every target's width and height). `--rotation-starts` makes the K starts the
+free pose rotated evenly over SO(3) about the object's origin, the first the scene file's
+pose (`fitting.starts.pose_starts`; 240 leave every rotation within 37° of one), instead of
+random perturbations: for a pose whose rotation may be anything.
 
 Prior (MAP): `--prior-pose DEG,UNITS --noise S` adds a Gaussian prior on the free pose,
 centred on the scene file's pose (`fitting.Prior` on the `Rigid` leaf): `DEG` the standard
@@ -140,6 +143,9 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
                    help="multi-start: carry the K2 best starts through the whole fit (1)")
     p.add_argument("--start-scale", type=int_at_least(1), default=1, metavar="F",
                    help="multi-start: the starts' first steps on images F times smaller (1)")
+    p.add_argument("--rotation-starts", action="store_true",
+                   help="multi-start: the K starts rotate the free pose evenly over SO(3) "
+                        "(instead of random perturbations)")
     p.add_argument("--mode", choices=("auto", "hard", "soft"), default="auto",
                    help="render mode while fitting (auto: soft when pose/camera is free)")
     p.add_argument("--sigma", type=positive_float, metavar="S",
@@ -293,6 +299,9 @@ def _inputs(args):
     if args.start_scale > 1 and args.starts == 1:
         raise UsageError(f"--start-scale {args.start_scale} scales the first steps of a "
                          f"multi-start: it needs --starts K (K > 1)")
+    if args.rotation_starts and args.starts == 1:
+        raise UsageError("--rotation-starts spreads the starts of a multi-start: it needs "
+                         "--starts K (K > 1)")
     spec = sf.load_scene_file(args.scene)
     if args.camera and len(args.camera) != len(args.target):
         raise UsageError(f"give one --camera per --target ({len(args.target)} targets, "
@@ -341,6 +350,13 @@ def run_fit(args: argparse.Namespace) -> int:
         views = [camera_from_spec(c) for c in cameras] if args.camera else [None] * len(targets)
         with _recording() as noted:
             params = ft.Params.create(scene, free, cameras=views)
+        starts = args.starts if args.starts > 1 else None
+        if args.rotation_starts:
+            try:
+                starts = ft.starts.pose_starts(params, args.starts)
+            except ValueError:
+                raise UsageError("--rotation-starts needs one free pose with its rotation "
+                                 "(--free pose or pose.rotation)") from None
     except sf.SceneFileError as e:
         _error(f"{args.scene}: {e}")
         return 2
@@ -370,7 +386,7 @@ def run_fit(args: argparse.Namespace) -> int:
                                            fade=args.fade),
                         steps=args.steps, seed=args.seed, patience=args.patience,
                         min_improvement=args.min_improvement,
-                        starts=args.starts if args.starts > 1 else None, keep=args.keep,
+                        starts=starts, keep=args.keep,
                         start_scale=args.start_scale)
     found = _unique(noted + during + list(result.warnings))
     out = Path(args.output)
