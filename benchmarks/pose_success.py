@@ -45,7 +45,7 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
   finalists render at full size.
 * `multistart240-keep3-s4`: the same from 240 rotations spread evenly over SO(3)
   (`fitting.starts.rotation_starts(240)`: the identity and a Super-Fibonacci spiral; every
-  rotation within 37° of one of them, 98 % within 30°).
+  rotation within 38° of one of them, 98 % within 30°: `--start-coverage`).
 
 `METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
 colours compared faded to the background where the coverage is below 1/2, and the target

@@ -12,7 +12,7 @@ Low-Discrepancy Sampling of SO(3)", CVPR 2022): unit quaternions
 
 as rotation vectors. Compared with the symmetry groups (the cube's 24 rotations: every
 rotation within 62.8° of one; the icosahedron's 60: 44.3°, 45 % of rotations within 30°),
-240 of them leave every rotation within about 37° of a start and 98 % within 30°
+240 of them leave every rotation within about 38° of a start and 98 % within 30°
 (`python -m benchmarks.pose_success --start-coverage`).
 
 For a pose freed as `fitting.Free(..., fitting.Rigid)` (a right perturbation `P0·exp(δ)`,

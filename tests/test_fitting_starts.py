@@ -36,7 +36,7 @@ def test_240_starts_cover_so3_as_documented():
     starts = rotation_starts(240)
     draws = Rotation.random(20_000, random_state=0)
     nearest = _nearest_deg(draws, starts)
-    assert nearest.max() < 38.0  # the module's "within about 37°" (200,000 draws: 37.0°)
+    assert nearest.max() < 38.5  # the module's "within about 38°" (`--start-coverage`: 37.8°)
     assert np.mean(nearest < 30) > 0.96  # "98 % within 30°"
     # Evenly spread: no two starts closer than 18°, unlike random rotations.
     q = Rotation.from_rotvec(starts).as_quat()

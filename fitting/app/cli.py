@@ -25,7 +25,7 @@ carries the K2 best through the whole fit and keeps the lowest final loss (`fit(
 `--start-scale F` runs the starts' first steps on images F times smaller (`fit(start_scale=...)`;
 F must divide every target's width and height). `--rotation-starts` makes the K starts the
 free pose rotated evenly over SO(3) about the object's origin, the first the scene file's
-pose (`fitting.starts.pose_starts`; 240 leave every rotation within 37° of one), instead of
+pose (`fitting.starts.pose_starts`; 240 leave every rotation within 38° of one), instead of
 random perturbations: for a pose whose rotation may be anything.
 
 Prior (MAP): `--prior-pose DEG,UNITS --noise S` adds a Gaussian prior on the free pose,
