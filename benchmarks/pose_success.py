@@ -4,7 +4,7 @@ size of the initial rotation error, for several fitting methods.
     python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
         [--methods lm-soft,lm-anneal,lm-sigma,lm-pyramid,lm-hard,adam,multistart,multistart24,
                    multistart24-keep3,multistart60-keep3,multistart60-keep3-s4,
-                   multistart240-keep3-s4]
+                   multistart240-keep3-s4,multistart240-keep3-first-s4]
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
     python -m benchmarks.pose_success --merge RUN.json [RUN.json ...] -o DIR
@@ -46,6 +46,8 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
 * `multistart240-keep3-s4`: the same from 240 rotations spread evenly over SO(3)
   (`fitting.starts.rotation_starts(240)`: the identity and a Super-Fibonacci spiral; every
   rotation within 38° of one of them, 98 % within 30°: `--start-coverage`).
+* `multistart240-keep3-first-s4`: the same, the first start (the initial guess itself) carried
+  through as a fourth finalist when it is not among the 3 best (`fitting.fit(keep_first=True)`).
 
 `METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
 colours compared faded to the background where the coverage is below 1/2, and the target
@@ -84,7 +86,7 @@ import numpy as np
 LEVELS = ("15", "30", "60", "90", "uniform")
 METHODS = ("lm-soft", "lm-anneal", "lm-sigma", "lm-pyramid", "lm-hard", "adam", "multistart",
            "multistart24", "multistart24-keep3", "multistart60-keep3", "multistart60-keep3-s4",
-           "multistart240-keep3-s4")
+           "multistart240-keep3-s4", "multistart240-keep3-first-s4")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -264,8 +266,9 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
                    schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
                    uncertainty=False)
-    else:  # multistart, multistart24[-keep3], multistart60-keep3[-s4], multistart240-keep3-s4
-        # (parse_method refused others): the grid by the name's first part
+    else:  # multistart, multistart24[-keep3], multistart60-keep3[-s4],
+        # multistart240-keep3[-first]-s4 (parse_method refused others): the grid by the name's
+        # first part
         rotations = {"multistart": _cube_starts, "multistart24": _cube_group,
                      "multistart60": _icosahedral_group,
                      "multistart240": lambda: ft.starts.rotation_starts(240),
@@ -275,6 +278,7 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         starts = len(ys)
         r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
                    starts=ys, start_steps=6, keep=3 if "-keep3" in method else 1,
+                   keep_first="-first" in method,
                    start_scale=4 if method.endswith("-s4") else 1, **options)
     seconds = time.perf_counter() - start
     deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)

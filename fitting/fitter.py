@@ -20,6 +20,9 @@ compiled step, the starts spread over every visible device and `jax.lax.map` ove
 device's starts; `driver.run_batch`) for `start_steps` steps, and the `keep` best (default 1)
 continue, one after another, through the whole schedule; the lowest final loss wins (a
 start's early loss can favour a near-symmetric wrong pose that the finer stages expose).
+`keep_first=True` carries the first start (the initial guess, for `starts=B` and
+`fitting.starts.pose_starts`) through as well, last, when it is not among the `keep` best:
+a good initial guess is then never lost to a start that only looks better early.
 With `start_scale=f` those first steps render every view on a pixel grid `f` times coarser
 (`Objective.downscaled`: the cameras' `downscaled(f)`, the targets' `f × f` block means),
 `f²` times fewer pixels, and only the finalists render at full size.
@@ -104,7 +107,8 @@ class FitResult:
     `uncertainty` (`fitting.Uncertainty`, or None; its checks: `warnings`); `start_losses`
     the multi-start losses after the first steps (with `start_scale > 1` on the coarser grid,
     comparable with each other only); `finalists` the `keep` best starts carried through the whole
-    schedule (`Finalist`: start index, final loss, steps, stop), the result being the one
+    schedule in that order (with `keep_first`, the first start last when it is not among
+    them; `Finalist`: start index, final loss, steps, stop), the result being the one
     with the lowest final loss, `finalists[winner]` (empty without multi-start).
     `stopped` says why the fit ended; `converged` is True only for the stops in
     `fitting.driver.SUCCESS` (a solver convergence test or a plateau), never for
@@ -313,8 +317,8 @@ def _run_stages(obj: Objective, solver_obj, y, stages, margin: float,
 @driver.interruptible()  # Ctrl-C stops between steps (a context manager used as decorator)
 def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                   schedule: Sequence | None = None, y0=None, starts=None,
-                  start_steps: int = 10, keep: int = 1, start_scale: int = 1, spread=0.1,
-                  seed: int = 0, patience: int = 10,
+                  start_steps: int = 10, keep: int = 1, keep_first: bool = False,
+                  start_scale: int = 1, spread=0.1, seed: int = 0, patience: int = 10,
                   min_improvement: float = 1e-5, loss_rtol: float = 0.0,
                   frame_every: int = 1, progress: bool | None = None,
                   uncertainty: bool = True, margin: float = 1.25,
@@ -325,7 +329,8 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     `patience`/`min_improvement` stop a stage early on a plateau, `loss_rtol` once the loss
     falls below that fraction of the stage's first loss. `callback(step, y, loss, aux)` runs
     after every step (with `keep > 1`, every finalist's steps in turn). `starts`,
-    `start_steps`, `keep`, `start_scale`, `spread`, `seed`: multi-start (module docstring).
+    `start_steps`, `keep`, `keep_first`, `start_scale`, `spread`, `seed`: multi-start (module
+    docstring).
     With `uncertainty` (the default) the standard
     errors are computed at the end and their checks are issued as warnings
     (`fitting.IdentifiabilityWarning` when the targets do not determine some parameters
@@ -351,6 +356,11 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     if keep > (1 if ys is None else len(ys)):
         raise ValueError(f"fit(keep={keep}) needs at least {keep} starts; got "
                          f"{'none' if ys is None else len(ys)} (fit(starts=...))")
+    if not isinstance(keep_first, bool):
+        raise ValueError(f"fit(keep_first=...) must be True or False; got {keep_first!r}")
+    if keep_first and ys is None:
+        raise ValueError("fit(keep_first=True) keeps a multi-start's first start: it needs "
+                         "starts (fit(starts=...))")
     if not isinstance(start_scale, int) or isinstance(start_scale, bool) or start_scale < 1:
         raise ValueError(f"fit(start_scale=...) must be a positive int; got {start_scale!r}")
     if start_scale > 1 and ys is None:
@@ -393,6 +403,8 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     else:  # the `keep` best starts, each through the whole schedule; the lowest loss wins
         order = np.argsort(np.where(np.isfinite(start_losses), start_losses, np.inf),
                            kind="stable")[:keep]
+        if keep_first and 0 not in order:
+            order = np.append(order, 0)
         runs = []
         for i in order:
             obj, run = _run_stages(obj, solver_obj, np.asarray(batch.y[i]), stages, margin,

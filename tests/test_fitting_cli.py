@@ -207,9 +207,10 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
                      "--free", "material", "--rtol", "1e-3", "--atol", "2e-5",
                      "--min-improvement", "0.01", "--patience", "4",
                      "--silhouette-weight", "0", "--fade", "--starts", "4", "--keep", "2",
-                     "--start-scale", "2", "-o", str(tmp_path / "o")])
+                     "--keep-first", "--start-scale", "2", "-o", str(tmp_path / "o")])
     assert code == 1 and "stop here" in capsys.readouterr().err
     assert (seen["starts"], seen["keep"], seen["start_scale"]) == (4, 2, 2)
+    assert seen["keep_first"] is True
     assert (seen["rtol"], seen["atol"]) == (1e-3, 2e-5)
     assert (seen["min_improvement"], seen["patience"]) == (0.01, 4)
     assert seen["silhouette_weight"] == 0.0 and seen["fade"] is True
@@ -220,6 +221,7 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
     assert (seen["rtol"], seen["atol"], seen["min_improvement"]) == (1e-6, 1e-8, 1e-5)
     assert seen["silhouette_weight"] == pytest.approx(0.1) and seen["fade"] is False
     assert (seen["starts"], seen["keep"], seen["start_scale"]) == (None, 1, 1)
+    assert seen["keep_first"] is False
     seen.clear()  # the pose's rotations spread over SO(3): fitting.starts.pose_starts' rows
     cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
               "--free", "material,pose", "--starts", "5", "--rotation-starts",
@@ -241,6 +243,8 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
                            (["--starts", "2", "--start-scale", "7"], "which --start-scale 7 "
                             "does not divide"),
                            (["--rotation-starts"], "--rotation-starts spreads the starts of a "
+                            "multi-start: it needs --starts K"),
+                           (["--keep-first"], "--keep-first keeps the first start of a "
                             "multi-start: it needs --starts K"),
                            (["--starts", "3", "--rotation-starts"], "--rotation-starts needs "
                             "one free pose with its rotation (--free pose or pose.rotation)")):

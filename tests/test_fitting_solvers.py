@@ -130,6 +130,17 @@ def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(pro
     single = ft.fit_objective(objective, starts=starts, start_steps=1, steps=1,
                               uncertainty=False, progress=False)
     assert [f.start for f in single.finalists] == [int(order[0])] and single.winner == 0
+    # keep_first: the first start (the initial guess) carried through too, last, when it is
+    # not among the `keep` best; here the first is the worst start, and the best wins.
+    worst_first = starts[order[::-1]]
+    both = ft.fit_objective(objective, starts=worst_first, start_steps=1, steps=1,
+                            keep_first=True, uncertainty=False, progress=False)
+    assert [f.start for f in both.finalists] == [len(starts) - 1, 0]
+    assert both.start_losses[0] == max(both.start_losses)
+    assert both.loss == min(f.loss for f in both.finalists)
+    kept = ft.fit_objective(objective, starts=starts[order], start_steps=1, steps=1,
+                            keep_first=True, uncertainty=False, progress=False)
+    assert [f.start for f in kept.finalists] == [0]  # the first is the best: no duplicate
 
 
 @pytest.mark.parametrize("keep, starts, message", [
@@ -139,6 +150,13 @@ def test_keep_is_validated(problem, keep, starts, message):
     _, objective, _, _ = problem
     with pytest.raises(ValueError, match=message):
         ft.fit_objective(objective, starts=starts, keep=keep, steps=1, progress=False)
+
+
+def test_keep_first_needs_starts(problem):
+    _, objective, _, _ = problem  # (a non-bool is refused by the annotation, or a ValueError)
+    with pytest.raises(ValueError, match=r"fit\(keep_first=True\) keeps a multi-start's "
+                                         r"first start: it needs starts"):
+        ft.fit_objective(objective, keep_first=True, steps=1, progress=False)
 
 
 def test_start_scale_runs_the_first_steps_on_a_coarser_grid(problem, monkeypatch):

@@ -201,7 +201,7 @@ def test_each_method_fits_as_documented(monkeypatch):
     pyramid = {m: kw["loss"].pyramid_levels for m, kw in calls.items()}
     annealed = {m for m, kw in calls.items() if kw.get("schedule")}
     multi = {"multistart", "multistart24", "multistart24-keep3", "multistart60-keep3",
-             "multistart60-keep3-s4", "multistart240-keep3-s4"}
+             "multistart60-keep3-s4", "multistart240-keep3-s4", "multistart240-keep3-first-s4"}
     assert annealed == {"lm-anneal", "lm-sigma", "adam"} | multi
     assert {m for m, n in pyramid.items() if n > 1} == {"lm-anneal", "lm-pyramid", "adam"} | multi
     assert calls["lm-hard"]["settings"].mode == "hard"
@@ -215,12 +215,17 @@ def test_each_method_fits_as_documented(monkeypatch):
     spread = calls["multistart240-keep3-s4"]["starts"]  # the pose rotated, not moved
     np.testing.assert_array_equal(spread[:, :3], ft.starts.rotation_starts(240))
     assert spread.shape == (240, 6) and not spread[:, 3:].any()
+    np.testing.assert_array_equal(calls["multistart240-keep3-first-s4"]["starts"], spread)
     assert {m: kw.get("keep") for m, kw in calls.items() if m in multi} == {
         "multistart": 1, "multistart24": 1, "multistart24-keep3": 3, "multistart60-keep3": 3,
-        "multistart60-keep3-s4": 3, "multistart240-keep3-s4": 3}
+        "multistart60-keep3-s4": 3, "multistart240-keep3-s4": 3,
+        "multistart240-keep3-first-s4": 3}
+    assert {m for m, kw in calls.items() if kw.get("keep_first")} == {
+        "multistart240-keep3-first-s4"}
     assert {m: kw.get("start_scale") for m, kw in calls.items() if m in multi} == {
         "multistart": 1, "multistart24": 1, "multistart24-keep3": 1, "multistart60-keep3": 1,
-        "multistart60-keep3-s4": 4, "multistart240-keep3-s4": 4}
+        "multistart60-keep3-s4": 4, "multistart240-keep3-s4": 4,
+        "multistart240-keep3-first-s4": 4}
     assert renders["lm-soft"] == 35 and renders["adam"] == 15
     assert renders["multistart24"] == 35 + 24 * 6 * 7
     assert renders["multistart24-keep3"] == 3 * 35 + 24 * 6 * 7

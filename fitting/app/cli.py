@@ -7,7 +7,7 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
-[--starts K [--keep K2] [--start-scale F] [--rotation-starts]] [--patience N]
+[--starts K [--keep K2] [--keep-first] [--start-scale F] [--rotation-starts]] [--patience N]
 [--min-improvement F] [--rtol R] [--atol A] [--mode auto|hard|soft] [--sigma S] [--gamma G]
 [--pyramid L] [--robust l2|huber|cauchy] [--silhouette-weight W] [--fade]
 [--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto] [--display-gamma G] -o OUTDIR`
@@ -21,7 +21,8 @@ auto` fits in soft mode when the pose or the camera is free (silhouettes need it
 scene's own mode otherwise. `--starts K` runs K starts (the initial guess and K−1 random
 perturbations from `--seed`) together, spread over every visible device
 (`fitting.driver.run_batch`; one after another on each), and keeps the best; `--keep K2`
-carries the K2 best through the whole fit and keeps the lowest final loss (`fit(keep=...)`);
+carries the K2 best through the whole fit and keeps the lowest final loss (`fit(keep=...)`),
+`--keep-first` the scene file's own start too (`fit(keep_first=True)`);
 `--start-scale F` runs the starts' first steps on images F times smaller (`fit(start_scale=...)`;
 F must divide every target's width and height). `--rotation-starts` makes the K starts the
 free pose rotated evenly over SO(3) about the object's origin, the first the scene file's
@@ -143,6 +144,8 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
                    help="multi-start: carry the K2 best starts through the whole fit (1)")
     p.add_argument("--start-scale", type=int_at_least(1), default=1, metavar="F",
                    help="multi-start: the starts' first steps on images F times smaller (1)")
+    p.add_argument("--keep-first", action="store_true",
+                   help="multi-start: carry the scene file's own start through as well")
     p.add_argument("--rotation-starts", action="store_true",
                    help="multi-start: the K starts rotate the free pose evenly over SO(3) "
                         "(instead of random perturbations)")
@@ -299,6 +302,9 @@ def _inputs(args):
     if args.start_scale > 1 and args.starts == 1:
         raise UsageError(f"--start-scale {args.start_scale} scales the first steps of a "
                          f"multi-start: it needs --starts K (K > 1)")
+    if args.keep_first and args.starts == 1:
+        raise UsageError("--keep-first keeps the first start of a multi-start: it needs "
+                         "--starts K (K > 1)")
     if args.rotation_starts and args.starts == 1:
         raise UsageError("--rotation-starts spreads the starts of a multi-start: it needs "
                          "--starts K (K > 1)")
@@ -386,7 +392,7 @@ def run_fit(args: argparse.Namespace) -> int:
                                            fade=args.fade),
                         steps=args.steps, seed=args.seed, patience=args.patience,
                         min_improvement=args.min_improvement,
-                        starts=starts, keep=args.keep,
+                        starts=starts, keep=args.keep, keep_first=args.keep_first,
                         start_scale=args.start_scale)
     found = _unique(noted + during + list(result.warnings))
     out = Path(args.output)
