@@ -1,4 +1,5 @@
-"""`fitting.starts.rotation_starts`: evenly spread multi-start rotations, checked with scipy."""
+"""`fitting.starts`: evenly spread multi-start rotations (`rotation_starts`, checked with
+scipy's rotations) and the pose fit's start rows built from them (`pose_starts`)."""
 
 import numpy as np
 import pytest

@@ -359,7 +359,7 @@ def run_fit(args: argparse.Namespace) -> int:
         starts = args.starts if args.starts > 1 else None
         if args.rotation_starts:
             try:
-                starts = ft.starts.pose_starts(params, args.starts)
+                starts = ft.starts.pose_starts(params, args.starts, leaf="model")
             except ValueError:
                 raise UsageError("--rotation-starts needs one free pose with its rotation "
                                  "(--free pose or pose.rotation)") from None
