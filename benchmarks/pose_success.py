@@ -4,7 +4,8 @@ size of the initial rotation error, for several fitting methods.
     python -m benchmarks.pose_success [--trials 50] [--levels 15,30,60,90,uniform]
         [--methods lm-soft,lm-anneal,lm-sigma,lm-pyramid,lm-hard,adam,multistart,multistart24,
                    multistart24-keep3,multistart60-keep3,multistart60-keep3-s4,
-                   multistart240-keep3-s4,multistart240-keep3-first-s4]
+                   multistart240-keep3-s4,multistart240-keep3-first-s4,
+                   multistart240-r24-keep3-first-s4]
         [--meshes builtin,lmo1,lmo6]
         [--size 64] [--seed 0] [-o benchmarks/pose_success]
     python -m benchmarks.pose_success --merge RUN.json [RUN.json ...] -o DIR
@@ -48,6 +49,10 @@ methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow).
   rotation within 38° of one of them, 98 % within 30°: `--start-coverage`).
 * `multistart240-keep3-first-s4`: the same, the first start (the initial guess itself) carried
   through as a fourth finalist when it is not among the 3 best (`fitting.fit(keep_first=True)`).
+* `multistart240-r24-keep3-first-s4`: the same with a second round (`fitting.fit`'s rounds:
+  `start_steps=(6, 6), start_scale=(4, 2), keep=(24, 3)`): the 24 best starts after the 6
+  steps at 16² (and the first start) take 6 more at 32², and the 3 best of those (and the
+  first) are the finalists.
 
 `METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
 colours compared faded to the background where the coverage is below 1/2, and the target
@@ -60,7 +65,8 @@ Renders per fit: `lm-*` and `multistart*` count one render per residual evaluati
 Jacobian column (6) per step (every start's and every finalist's steps; `-s4`'s start
 renders, of 16× fewer pixels, count as one each too); Adam one render and one backward pass
 (about 3 renders) per step. Each trial's row records, for the multi-starts,
-`winner`: the rank, by loss after the first steps, of the start that won (0: the best).
+`winner`: the rank, by loss after the first steps (after the last round, for `-r24`), of
+the start that won (0: the best).
 Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png` (success rate
 against the perturbation), each atomically. `--merge` runs nothing: it writes the same three
 files for the rows of earlier runs' `pose_success.json` (e.g. the halves of one experiment
@@ -86,7 +92,8 @@ import numpy as np
 LEVELS = ("15", "30", "60", "90", "uniform")
 METHODS = ("lm-soft", "lm-anneal", "lm-sigma", "lm-pyramid", "lm-hard", "adam", "multistart",
            "multistart24", "multistart24-keep3", "multistart60-keep3", "multistart60-keep3-s4",
-           "multistart240-keep3-s4", "multistart240-keep3-first-s4")
+           "multistart240-keep3-s4", "multistart240-keep3-first-s4",
+           "multistart240-r24-keep3-first-s4")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -267,8 +274,8 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
                    schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
                    uncertainty=False)
     else:  # multistart, multistart24[-keep3], multistart60-keep3[-s4],
-        # multistart240-keep3[-first]-s4 (parse_method refused others): the grid by the name's
-        # first part
+        # multistart240[-r24]-keep3[-first]-s4 (parse_method refused others): the grid by the
+        # name's first part
         rotations = {"multistart": _cube_starts, "multistart24": _cube_group,
                      "multistart60": _icosahedral_group,
                      "multistart240": lambda: ft.starts.rotation_starts(240),
@@ -276,15 +283,18 @@ def run_trial(scene, target_pose, initial_pose, method: str, size: int):
         ys = np.zeros((len(rotations), 6))
         ys[:, :3] = rotations
         starts = len(ys)
+        keep, scale = 3 if "-keep3" in method else 1, 4 if method.endswith("-s4") else 1
+        rounds = (dict(start_steps=(6, 6), start_scale=(scale, scale // 2), keep=(24, keep))
+                  if "-r24" in method else dict(start_steps=6, start_scale=scale, keep=keep))
         r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
-                   starts=ys, start_steps=6, keep=3 if "-keep3" in method else 1,
-                   keep_first="-first" in method,
-                   start_scale=4 if method.endswith("-s4") else 1, **options)
+                   starts=ys, keep_first="-first" in method, **rounds, **options)
     seconds = time.perf_counter() - start
     deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)
     per_step = 3 if method == "adam" else 7
     steps = sum(f.steps for f in r.finalists) if starts else r.steps
-    renders = per_step * steps + starts * 6 * 7
+    # every round's starts: 6 steps of 7 renders each (NaN: a start that did not reach it)
+    renders = per_step * steps + sum(int(np.sum(~np.isnan(losses))) * 6 * 7
+                                     for losses in r.round_losses)
     return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds, r.winner
 
 

@@ -26,6 +26,14 @@ a good initial guess is then never lost to a start that only looks better early.
 With `start_scale=f` those first steps render every view on a pixel grid `f` times coarser
 (`Objective.downscaled`: the cameras' `downscaled(f)`, the targets' `f × f` block means),
 `f²` times fewer pixels, and only the finalists render at full size.
+Rounds (successive halving): `start_steps`, `start_scale` and `keep` may be tuples, one entry
+per round (an int is the same for every round): round `r` runs the survivors of round `r − 1`
+(every start in the first) on from where they stopped, for `start_steps[r]` steps at
+`start_scale[r]`, and keeps the `keep[r]` best (with `keep_first`, the first start too); the
+last round's survivors are the finalists. E.g. `start_steps=(6, 6), start_scale=(4, 2),
+keep=(24, 3)`: 240 starts 6 steps at a quarter of the size, the 24 best 6 more at half the
+size, the 3 best through the whole schedule — a second look at a short list costs little and
+ranks better than the first steps on the coarsest grid alone.
 The fragment capacity is grown (never shrunk) to what the schedule's largest σ needs at the
 start; an overflow during the fit re-plans it (with `margin`) where it happened and resumes.
 """
@@ -106,10 +114,12 @@ class FitResult:
     per view at `y`/`y0`; `steps`, `stopped`, `result`, `solver`, `seconds`;
     `uncertainty` (`fitting.Uncertainty`, or None; its checks: `warnings`); `start_losses`
     the multi-start losses after the first steps (with `start_scale > 1` on the coarser grid,
-    comparable with each other only); `finalists` the `keep` best starts carried through the whole
-    schedule in that order (with `keep_first`, the first start last when it is not among
-    them; `Finalist`: start index, final loss, steps, stop), the result being the one
-    with the lowest final loss, `finalists[winner]` (empty without multi-start).
+    comparable with each other only); `round_losses` one `[B]` array per multi-start round
+    (NaN for the starts that did not reach it; the first is `start_losses`); `finalists` the
+    last round's `keep` best starts carried through the whole schedule in that order (with
+    `keep_first`, the first start last when it is not among them; `Finalist`: start index,
+    final loss, steps, stop), the result being the one with the lowest final loss,
+    `finalists[winner]` (empty without multi-start).
     `stopped` says why the fit ended; `converged` is True only for the stops in
     `fitting.driver.SUCCESS` (a solver convergence test or a plateau), never for
     `"max_steps"`, `"nan"`, `"diverged"` or `"interrupted"`.
@@ -132,6 +142,7 @@ class FitResult:
     seconds: float
     uncertainty: Uncertainty | None = None
     start_losses: np.ndarray | None = None
+    round_losses: tuple = ()
     finalists: tuple = ()
 
     @property
@@ -232,6 +243,58 @@ def _starts(starts, y0: np.ndarray, spread, seed: int) -> np.ndarray | None:
     return ys
 
 
+class _Round(NamedTuple):
+    """One multi-start round: every survivor of the round before runs `steps` steps on a
+    grid `scale` times coarser, and the `keep` best go on."""
+
+    steps: int
+    scale: int
+    keep: int
+
+
+def _rounds(start_steps, start_scale, keep, count: int | None) -> list[_Round]:
+    """The validated rounds of `fit(start_steps=, start_scale=, keep=)` for `count` starts
+    (None: no multi-start): each an int (every round) or a tuple (one entry per round)."""
+    given = {"start_steps": start_steps, "start_scale": start_scale, "keep": keep}
+    lengths = {name: len(v) for name, v in given.items() if isinstance(v, (tuple, list))}
+    if len(set(lengths.values())) > 1:
+        raise ValueError("fit(start_steps=, start_scale=, keep=): tuples give one entry per "
+                         "multi-start round and must have the same length; got "
+                         + ", ".join(f"{name} {n}" for name, n in lengths.items()))
+    n = next(iter(lengths.values()), 1)
+    per = {}
+    for name, value in given.items():
+        values = list(value) if name in lengths else [value]
+        if not values or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1
+                                 for v in values):
+            raise ValueError(f"fit({name}=...) must be a positive int (or a non-empty tuple "
+                             f"of them, one per multi-start round); got {value!r}")
+        per[name] = values * n if name not in lengths else values
+    rounds = [_Round(*r) for r in zip(per["start_steps"], per["start_scale"], per["keep"])]
+    if count is None:
+        if max(per["keep"]) > 1:
+            raise ValueError(f"fit(keep={keep!r}) needs at least {max(per['keep'])} starts; "
+                             f"got none (fit(starts=...))")
+        if max(per["start_scale"]) > 1:
+            raise ValueError(f"fit(start_scale={start_scale!r}) scales a multi-start's first "
+                             f"steps: it needs starts (fit(starts=...))")
+        if n > 1:
+            raise ValueError(f"fit(start_steps={start_steps!r}) gives {n} multi-start rounds: "
+                             f"they need starts (fit(starts=...))")
+        return rounds
+    before = count
+    for k, r in enumerate(rounds):
+        if r.keep > before:
+            if k == 0:
+                raise ValueError(f"fit(keep={keep!r}) needs at least {r.keep} starts; got "
+                                 f"{count} (fit(starts=...))")
+            raise ValueError(f"fit(keep={keep!r}): round {k + 1} would keep {r.keep} of the "
+                             f"{before} starts round {k} kept; each round keeps at most as "
+                             f"many as the one before")
+        before = r.keep
+    return rounds
+
+
 def _schedule(schedule, objective: Objective, steps: int) -> list[tuple[float, float, int]]:
     if schedule is None:
         return [(float(objective.settings.sigma), float(objective.settings.gamma), steps)]
@@ -317,8 +380,9 @@ def _run_stages(obj: Objective, solver_obj, y, stages, margin: float,
 @driver.interruptible()  # Ctrl-C stops between steps (a context manager used as decorator)
 def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                   schedule: Sequence | None = None, y0=None, starts=None,
-                  start_steps: int = 10, keep: int = 1, keep_first: bool = False,
-                  start_scale: int = 1, spread=0.1, seed: int = 0, patience: int = 10,
+                  start_steps: int | Sequence[int] = 10, keep: int | Sequence[int] = 1,
+                  keep_first: bool = False, start_scale: int | Sequence[int] = 1,
+                  spread=0.1, seed: int = 0, patience: int = 10,
                   min_improvement: float = 1e-5, loss_rtol: float = 0.0,
                   frame_every: int = 1, progress: bool | None = None,
                   uncertainty: bool = True, margin: float = 1.25,
@@ -329,8 +393,8 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     `patience`/`min_improvement` stop a stage early on a plateau, `loss_rtol` once the loss
     falls below that fraction of the stage's first loss. `callback(step, y, loss, aux)` runs
     after every step (with `keep > 1`, every finalist's steps in turn). `starts`,
-    `start_steps`, `keep`, `keep_first`, `start_scale`, `spread`, `seed`: multi-start (module
-    docstring).
+    `start_steps`, `keep`, `keep_first`, `start_scale`, `spread`, `seed`: multi-start and its
+    rounds (module docstring).
     With `uncertainty` (the default) the standard
     errors are computed at the end and their checks are issued as warnings
     (`fitting.IdentifiabilityWarning` when the targets do not determine some parameters
@@ -349,44 +413,50 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
         raise ValueError(f"fit(y0=...) must have shape ({params.size},); got {y_init.shape}")
     stages = _schedule(schedule, objective, steps)
     y = y_init
-    start_losses = None
+    start_losses, round_losses = None, []
     ys = _starts(starts, y_init, spread, seed)
-    if not isinstance(keep, int) or isinstance(keep, bool) or keep < 1:
-        raise ValueError(f"fit(keep=...) must be a positive int; got {keep!r}")
-    if keep > (1 if ys is None else len(ys)):
-        raise ValueError(f"fit(keep={keep}) needs at least {keep} starts; got "
-                         f"{'none' if ys is None else len(ys)} (fit(starts=...))")
+    rounds = _rounds(start_steps, start_scale, keep, None if ys is None else len(ys))
     if not isinstance(keep_first, bool):
         raise ValueError(f"fit(keep_first=...) must be True or False; got {keep_first!r}")
     if keep_first and ys is None:
         raise ValueError("fit(keep_first=True) keeps a multi-start's first start: it needs "
                          "starts (fit(starts=...))")
-    if not isinstance(start_scale, int) or isinstance(start_scale, bool) or start_scale < 1:
-        raise ValueError(f"fit(start_scale=...) must be a positive int; got {start_scale!r}")
-    if start_scale > 1 and ys is None:
-        raise ValueError(f"fit(start_scale={start_scale}) scales a multi-start's first steps: "
-                         f"it needs starts (fit(starts=...))")
-    # The coarse grid's objective at the first stage's σ, planned at the starts (refuses a
-    # size that start_scale does not divide before anything compiles).
-    coarse = (objective.with_soft(*stages[0][:2]).downscaled(start_scale, margin=margin, y=ys)
-              if start_scale > 1 else None)
+    # The coarse grids' objectives at the first stage's σ, planned at the starts (refuses a
+    # size that a start_scale does not divide before anything compiles).
+    coarse = {f: objective.with_soft(*stages[0][:2]).downscaled(f, margin=margin, y=ys)
+              for f in sorted({r.scale for r in rounds} - {1})}
     # Enough fragment slots for the largest σ of the schedule (only grows: no recompilation
     # when the objective's own capacity suffices).
     sigma_max, gamma_max, _ = max(stages)
     obj = objective.with_soft(sigma_max, gamma_max).replan(
         y_init if ys is None else ys, margin, grow_only=True)
-    if ys is not None:
+    if ys is not None:  # the rounds: each runs the survivors of the one before (module doc)
         sigma, gamma, _ = stages[0]
-        first = obj.with_soft(sigma, gamma) if coarse is None else coarse
-        for _ in range(3):
-            batch = driver.run_batch(first, solver_obj, ys, max_steps=start_steps,
-                                     progress=progress)
-            if batch.stopped != "overflow":
+        survivors, points, round_losses = np.arange(len(ys)), ys, []
+        for rnd in rounds:
+            first = obj.with_soft(sigma, gamma) if rnd.scale == 1 else coarse[rnd.scale]
+            for _ in range(3):
+                batch = driver.run_batch(first, solver_obj, points, max_steps=rnd.steps,
+                                         progress=progress)
+                if batch.stopped != "overflow":
+                    break
+                first = first.replan(np.concatenate([points, batch.overflow_y]), 2 * margin)
+            if rnd.scale == 1:
+                obj = first  # its capacity re-planned: the finalists reuse it
+            else:
+                coarse[rnd.scale] = first
+            loss_r = np.asarray(batch.loss, np.float64)
+            round_losses.append(np.full(len(ys), np.nan))
+            round_losses[-1][survivors] = loss_r
+            order = np.argsort(np.where(np.isfinite(loss_r), loss_r, np.inf),
+                               kind="stable")[:rnd.keep]
+            at_first = np.flatnonzero(survivors == 0)
+            if keep_first and at_first.size and at_first[0] not in order:
+                order = np.append(order, at_first[0])  # the first start, carried last
+            survivors, points = survivors[order], np.asarray(batch.y)[order]
+            if batch.stopped == "interrupted":
                 break
-            first = first.replan(np.concatenate([ys, batch.overflow_y]), 2 * margin)
-        if coarse is None:
-            obj = first
-        start_losses = np.asarray(batch.loss)
+        start_losses = round_losses[0]
     background = []
 
     def warm_jacobian(state):
@@ -401,14 +471,9 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
         obj, chosen = _run_stages(obj, solver_obj, y, stages, margin, run_options)
         finalists = ()
     else:  # the `keep` best starts, each through the whole schedule; the lowest loss wins
-        order = np.argsort(np.where(np.isfinite(start_losses), start_losses, np.inf),
-                           kind="stable")[:keep]
-        if keep_first and 0 not in order:
-            order = np.append(order, 0)
         runs = []
-        for i in order:
-            obj, run = _run_stages(obj, solver_obj, np.asarray(batch.y[i]), stages, margin,
-                                   run_options)
+        for i, point in zip(survivors, points):
+            obj, run = _run_stages(obj, solver_obj, point, stages, margin, run_options)
             runs.append((int(i), run))
             if run.stopped == "interrupted":
                 break
@@ -431,7 +496,7 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                          initial_renders=to_np(aux0), steps=0,
                          stopped=stopped, result="interrupted before the first step",
                          seconds=time.perf_counter() - start, start_losses=start_losses,
-                         finalists=finalists)
+                         round_losses=tuple(round_losses), finalists=finalists)
     if last is None:
         if stopped == "nan":
             raise FloatingPointError("fit: the loss is not finite at the initial point (check "
@@ -456,7 +521,8 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
                      renders=to_np(last.aux), initial_renders=to_np(initial_aux),
                      steps=total_steps, stopped=stopped, result=result,
                      seconds=time.perf_counter() - start, uncertainty=unc,
-                     start_losses=start_losses, finalists=finalists)
+                     start_losses=start_losses, round_losses=tuple(round_losses),
+                     finalists=finalists)
 
 
 def _loss_options(loss) -> dict:

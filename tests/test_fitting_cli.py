@@ -231,6 +231,12 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
     assert ys.shape == (5, 10) and not ys[0].any()  # pose (ω, v) first, then the material
     np.testing.assert_allclose(ys[:, :3], ft.starts.rotation_starts(5))
     assert not ys[:, 3:].any()
+    seen.clear()  # rounds: one value per round
+    cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
+              "--free", "material", "--starts", "30", "--start-steps", "6,6",
+              "--start-scale", "2,1", "--keep", "24,3", "-o", str(tmp_path / "o")])
+    capsys.readouterr()
+    assert (seen["start_steps"], seen["start_scale"], seen["keep"]) == ((6, 6), (2, 1), (24, 3))
     seen.clear()  # more finalists than starts: a one-line usage error before anything runs
     code = cli.main(["fit", str(files / "initial.toml"), "--target", str(files / "target.png"),
                      "--free", "material", "--starts", "2", "--keep", "3",
@@ -247,7 +253,21 @@ def test_stopping_rules_reach_the_solver_and_the_loop(files, tmp_path, capsys, m
                            (["--keep-first"], "--keep-first keeps the first start of a "
                             "multi-start: it needs --starts K"),
                            (["--starts", "3", "--rotation-starts"], "--rotation-starts needs "
-                            "one free pose with its rotation (--free pose or pose.rotation)")):
+                            "one free pose with its rotation (--free pose or pose.rotation)"),
+                           (["--starts", "4", "--keep", "3,4"], "--keep 3,4: each round keeps "
+                            "at most as many starts as the one before"),
+                           (["--starts", "4", "--keep", "5,1"], "--keep 5,1 needs at least 5 "
+                            "--starts (got 4)"),
+                           (["--starts", "4", "--keep", "3,2", "--start-scale", "2,1,1"],
+                            "--start-steps, --start-scale and --keep give one value per "
+                            "multi-start round, as many each: got 3 for --start-scale, 2 for "
+                            "--keep"),
+                           (["--start-steps", "4"], "--start-steps 4 sets the first steps of a "
+                            "multi-start: it needs --starts K"),
+                           (["--starts", "2", "--start-scale", "2,7"], "which --start-scale 7 "
+                            "does not divide"),
+                           (["--starts", "2", "--keep", "1,0"], "argument --keep: must be an "
+                            "integer >= 1, got 0")):
         code = cli.main(["fit", str(files / "initial.toml"), "--target",
                          str(files / "target.png"), "--free", "material", *extra,
                          "-o", str(tmp_path / "o")])

@@ -143,6 +143,61 @@ def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(pro
     assert [f.start for f in kept.finalists] == [0]  # the first is the best: no duplicate
 
 
+def test_rounds_run_the_survivors_on_and_keep_the_best(problem, monkeypatch):
+    """`start_steps=(1, 1), start_scale=(1, 2), keep=(2, 1)`: all four starts one step at full
+    size, the two best one more step on the 2× coarser grid from where they stopped, the best
+    of those the finalist; `keep_first` carries the first start through every round."""
+    params, objective, y_init, _ = problem
+    rng = np.random.default_rng(1)
+    starts = np.stack([y_init, y_init + 0.05 * rng.standard_normal(params.size),
+                       np.zeros(params.size), y_init + 0.1 * rng.standard_normal(params.size)])
+    calls, real = [], ft.driver.run_batch
+
+    def spy(obj, solver, ys, **kw):
+        out = real(obj, solver, ys, **kw)
+        calls.append((obj.params.view_cameras()[0].width, np.asarray(ys), kw["max_steps"],
+                      out))
+        return out
+
+    monkeypatch.setattr(ft.driver, "run_batch", spy)
+    options = dict(starts=starts, start_steps=(1, 1), start_scale=(1, 2), steps=1,
+                   uncertainty=False, progress=False)
+    result = ft.fit_objective(objective, keep=(2, 1), **options)
+    (w1, ys1, n1, b1), (w2, ys2, n2, b2) = calls
+    assert (w1, n1, w2, n2) == (SIZE, 1, SIZE // 2, 1)
+    np.testing.assert_array_equal(ys1, starts)
+    best2 = np.argsort(b1.loss)[:2]
+    np.testing.assert_array_equal(ys2, np.asarray(b1.y)[best2])  # on from where they stopped
+    np.testing.assert_array_equal(result.start_losses, b1.loss)
+    first, second = result.round_losses
+    np.testing.assert_array_equal(first, result.start_losses)
+    assert np.isnan(second).sum() == 2 and np.all(np.isfinite(second[best2]))
+    np.testing.assert_array_equal(second[best2], b2.loss)
+    assert [f.start for f in result.finalists] == [int(best2[np.argmin(b2.loss)])]
+    # keep_first: the first start is the worst here; it survives both rounds, last
+    calls.clear()
+    order = np.argsort(b1.loss)
+    kept = ft.fit_objective(objective, keep=(2, 1), keep_first=True,
+                            **{**options, "starts": starts[order[::-1]]})
+    assert len(calls[1][1]) == 3 and len(kept.finalists) == 2
+    assert kept.finalists[-1].start == 0 and np.isfinite(kept.round_losses[1][0])
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(start_steps=(1, 1), keep=(2, 1, 1)),
+     "must have the same length; got start_steps 2, keep 3"),
+    (dict(start_steps=(1, 0), keep=(2, 1)), r"start_steps=...\) must be a positive int"),
+    (dict(keep=()), r"keep=...\) must be a positive int \(or a non-empty tuple"),
+    (dict(start_steps=(1, 1), keep=(2, 3)),
+     "round 2 would keep 3 of the 2 starts round 1 kept"),
+    (dict(keep=(5, 1), start_steps=(1, 1)), r"keep=\(5, 1\)\) needs at least 5 starts; got 4"),
+    (dict(starts=None, start_steps=(1, 1)), "gives 2 multi-start rounds: they need starts")])
+def test_rounds_are_validated(problem, options, message):
+    _, objective, _, _ = problem
+    with pytest.raises(ValueError, match=message):
+        ft.fit_objective(objective, **{"starts": 4, "steps": 1, "progress": False, **options})
+
+
 @pytest.mark.parametrize("keep, starts, message", [
     (0, 2, "must be a positive int"), (True, 2, "must be a positive int"),
     (3, 2, r"keep=3\) needs at least 3 starts; got 2"), (2, None, "got none")])

@@ -173,10 +173,16 @@ def test_each_method_fits_as_documented(monkeypatch):
 
     def fake_fit(initial, targets, free, solver, **kw):
         calls[method] = dict(kw, target=targets[0])
-        finalists = tuple(ft.Finalist(i, 0.0, 5, "converged") for i in range(kw.get("keep", 1)))
+        keep = np.atleast_1d(kw.get("keep", 1))
+        finalists = tuple(ft.Finalist(i, 0.0, 5, "converged") for i in range(keep[-1]))
+        count = len(kw.get("starts", ()))
+        # each round's losses: the survivors of the round before (and the first start)
+        rounds = [np.zeros(count)] + [np.where(np.arange(count) < k + kw["keep_first"], 0.0,
+                                               np.nan) for k in keep[:-1]]
         return types.SimpleNamespace(scene=dataclasses.replace(initial, model=target_pose),
-                                     steps=5, finalists=finalists if "starts" in kw else (),
-                                     winner=0 if "starts" in kw else None)
+                                     steps=5, finalists=finalists if count else (),
+                                     round_losses=tuple(rounds) if count else (),
+                                     winner=0 if count else None)
 
     monkeypatch.setattr(ft, "fit", fake_fit)
     scene = ps.scene_for(ps.mesh("builtin"), 16)
@@ -201,7 +207,8 @@ def test_each_method_fits_as_documented(monkeypatch):
     pyramid = {m: kw["loss"].pyramid_levels for m, kw in calls.items()}
     annealed = {m for m, kw in calls.items() if kw.get("schedule")}
     multi = {"multistart", "multistart24", "multistart24-keep3", "multistart60-keep3",
-             "multistart60-keep3-s4", "multistart240-keep3-s4", "multistart240-keep3-first-s4"}
+             "multistart60-keep3-s4", "multistart240-keep3-s4", "multistart240-keep3-first-s4",
+             "multistart240-r24-keep3-first-s4"}
     assert annealed == {"lm-anneal", "lm-sigma", "adam"} | multi
     assert {m for m, n in pyramid.items() if n > 1} == {"lm-anneal", "lm-pyramid", "adam"} | multi
     assert calls["lm-hard"]["settings"].mode == "hard"
@@ -216,22 +223,27 @@ def test_each_method_fits_as_documented(monkeypatch):
     np.testing.assert_array_equal(spread[:, :3], ft.starts.rotation_starts(240))
     assert spread.shape == (240, 6) and not spread[:, 3:].any()
     np.testing.assert_array_equal(calls["multistart240-keep3-first-s4"]["starts"], spread)
+    np.testing.assert_array_equal(calls["multistart240-r24-keep3-first-s4"]["starts"], spread)
     assert {m: kw.get("keep") for m, kw in calls.items() if m in multi} == {
         "multistart": 1, "multistart24": 1, "multistart24-keep3": 3, "multistart60-keep3": 3,
         "multistart60-keep3-s4": 3, "multistart240-keep3-s4": 3,
-        "multistart240-keep3-first-s4": 3}
+        "multistart240-keep3-first-s4": 3, "multistart240-r24-keep3-first-s4": (24, 3)}
     assert {m for m, kw in calls.items() if kw.get("keep_first")} == {
-        "multistart240-keep3-first-s4"}
+        "multistart240-keep3-first-s4", "multistart240-r24-keep3-first-s4"}
     assert {m: kw.get("start_scale") for m, kw in calls.items() if m in multi} == {
         "multistart": 1, "multistart24": 1, "multistart24-keep3": 1, "multistart60-keep3": 1,
         "multistart60-keep3-s4": 4, "multistart240-keep3-s4": 4,
-        "multistart240-keep3-first-s4": 4}
+        "multistart240-keep3-first-s4": 4, "multistart240-r24-keep3-first-s4": (4, 2)}
+    assert {m: kw["start_steps"] for m, kw in calls.items() if m in multi} == {
+        m: (6, 6) if "-r24" in m else 6 for m in multi}
     assert renders["lm-soft"] == 35 and renders["adam"] == 15
     assert renders["multistart24"] == 35 + 24 * 6 * 7
     assert renders["multistart24-keep3"] == 3 * 35 + 24 * 6 * 7
     assert renders["multistart60-keep3"] == 3 * 35 + 60 * 6 * 7
     assert renders["multistart60-keep3-s4"] == renders["multistart60-keep3"]  # 16x smaller
     assert renders["multistart240-keep3-s4"] == 3 * 35 + 240 * 6 * 7
+    # the second round: the 24 best and the first start, 6 steps each
+    assert renders["multistart240-r24-keep3-first-s4"] == 3 * 35 + (240 + 25) * 6 * 7
 
 
 def test_loss_jump_probe_compares_the_loss_with_its_linearisation(tmp_path, capsys):

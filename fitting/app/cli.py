@@ -7,7 +7,8 @@ handling (`diffrast.cli.main(argv, commands=...)`), so the renderer never import
 
 `diffrast fit SCENE.toml --target IMG [--target IMG …] [--camera CAMERA.toml …]
 --free pose,light,material [--solver lm|gn|dogleg|bfgs|adam] [--steps N] [--seed S]
-[--starts K [--keep K2] [--keep-first] [--start-scale F] [--rotation-starts]] [--patience N]
+[--starts K [--keep K2[,K2…]] [--keep-first] [--start-scale F[,F…]] [--start-steps N[,N…]]
+[--rotation-starts]] [--patience N]
 [--min-improvement F] [--rtol R] [--atol A] [--mode auto|hard|soft] [--sigma S] [--gamma G]
 [--pyramid L] [--robust l2|huber|cauchy] [--silhouette-weight W] [--fade]
 [--prior-pose DEG,UNITS --noise S] [--display-exposure E|auto] [--display-gamma G] -o OUTDIR`
@@ -24,7 +25,10 @@ perturbations from `--seed`) together, spread over every visible device
 carries the K2 best through the whole fit and keeps the lowest final loss (`fit(keep=...)`),
 `--keep-first` the scene file's own start too (`fit(keep_first=True)`);
 `--start-scale F` runs the starts' first steps on images F times smaller (`fit(start_scale=...)`;
-F must divide every target's width and height). `--rotation-starts` makes the K starts the
+F must divide every target's width and height), `--start-steps N` makes them N steps (10).
+Lists give rounds (`fit`'s rounds, one value per round): `--start-steps 6,6 --start-scale 4,2
+--keep 24,3` runs every start 6 steps at a quarter of the size, the 24 best 6 more at half,
+and the 3 best through the whole fit. `--rotation-starts` makes the K starts the
 free pose rotated evenly over SO(3) about the object's origin, the first the scene file's
 pose (`fitting.starts.pose_starts`; 240 leave every rotation within 38° of one), instead of
 random perturbations: for a pose whose rotation may be anything.
@@ -140,10 +144,14 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
                    help="multi-start: K initial guesses, run together (1)")
-    p.add_argument("--keep", type=int_at_least(1), default=1, metavar="K2",
-                   help="multi-start: carry the K2 best starts through the whole fit (1)")
-    p.add_argument("--start-scale", type=int_at_least(1), default=1, metavar="F",
-                   help="multi-start: the starts' first steps on images F times smaller (1)")
+    p.add_argument("--keep", type=_per_round, default=(1,), metavar="K2[,K2...]",
+                   help="multi-start: carry the K2 best starts through the whole fit (1); "
+                        "a list: how many each round keeps")
+    p.add_argument("--start-scale", type=_per_round, default=(1,), metavar="F[,F...]",
+                   help="multi-start: the starts' first steps on images F times smaller (1); "
+                        "a list: each round's")
+    p.add_argument("--start-steps", type=_per_round, default=None, metavar="N[,N...]",
+                   help="multi-start: the starts' first steps (10); a list: each round's")
     p.add_argument("--keep-first", action="store_true",
                    help="multi-start: carry the scene file's own start through as well")
     p.add_argument("--rotation-starts", action="store_true",
@@ -290,18 +298,55 @@ def _load_target(path: str):
         raise UsageError(f"{path}: cannot read target image: {e}") from None
 
 
+def _per_round(text: str) -> tuple[int, ...]:
+    """argparse `type=`: `N` or `N,N,...` (one per multi-start round), integers >= 1."""
+    parse = int_at_least(1)
+    return tuple(parse(part.strip()) for part in text.split(","))
+
+
+def _shown(values: tuple[int, ...]) -> str:
+    return ",".join(map(str, values))
+
+
+def _check_rounds(args) -> None:
+    """`--start-steps`, `--start-scale`, `--keep` against each other and `--starts`."""
+    given = {"--start-steps": args.start_steps or (10,), "--start-scale": args.start_scale,
+             "--keep": args.keep}
+    lists = {flag: len(v) for flag, v in given.items() if len(v) > 1}
+    if len(set(lists.values())) > 1:
+        raise UsageError("--start-steps, --start-scale and --keep give one value per "
+                         "multi-start round, as many each: got "
+                         + ", ".join(f"{n} for {flag}" for flag, n in lists.items()))
+    if args.keep[0] > args.starts:
+        need = "as many" if len(args.keep) == 1 else str(args.keep[0])
+        raise UsageError(f"--keep {_shown(args.keep)} needs at least {need} --starts (got "
+                         f"{args.starts})")
+    if any(b > a for a, b in zip(args.keep, args.keep[1:])):
+        raise UsageError(f"--keep {_shown(args.keep)}: each round keeps at most as many "
+                         f"starts as the one before")
+    if args.start_steps is not None and args.starts == 1:
+        raise UsageError(f"--start-steps {_shown(args.start_steps)} sets the first steps of "
+                         f"a multi-start: it needs --starts K (K > 1)")
+
+
+def _rounds(args) -> dict:
+    """`fit`'s `start_steps`, `start_scale`, `keep`: ints, or tuples for several rounds."""
+    out = {"start_scale": args.start_scale, "keep": args.keep}
+    if args.start_steps is not None:
+        out["start_steps"] = args.start_steps
+    return {k: v[0] if len(v) == 1 else v for k, v in out.items()}
+
+
 def _inputs(args):
     """Validated `(spec, cameras, targets)`; raises UsageError / SceneFileError.
 
     Numeric options are range-checked by argparse (`type=`); the output folder is checked
     here, before anything is loaded or fitted."""
     check_output_folder(Path(args.output))
-    if args.keep > args.starts:
-        raise UsageError(f"--keep {args.keep} needs at least as many --starts (got "
-                         f"{args.starts})")
-    if args.start_scale > 1 and args.starts == 1:
-        raise UsageError(f"--start-scale {args.start_scale} scales the first steps of a "
-                         f"multi-start: it needs --starts K (K > 1)")
+    _check_rounds(args)
+    if max(args.start_scale) > 1 and args.starts == 1:
+        raise UsageError(f"--start-scale {_shown(args.start_scale)} scales the first steps "
+                         f"of a multi-start: it needs --starts K (K > 1)")
     if args.keep_first and args.starts == 1:
         raise UsageError("--keep-first keeps the first start of a multi-start: it needs "
                          "--starts K (K > 1)")
@@ -321,9 +366,10 @@ def _inputs(args):
             source = args.camera[k] if args.camera else args.scene
             raise UsageError(f"{path}: target image is {w}x{h} but its camera ({source}) "
                              f"renders {cam.width}x{cam.height}; the sizes must match")
-        if w % args.start_scale or h % args.start_scale:
-            raise UsageError(f"{path}: target image is {w}x{h}, which --start-scale "
-                             f"{args.start_scale} does not divide")
+        for f in args.start_scale:
+            if w % f or h % f:
+                raise UsageError(f"{path}: target image is {w}x{h}, which --start-scale "
+                                 f"{f} does not divide")
         targets.append(image)
     return spec, cameras, targets  # uint8 / uint16 arrays
 
@@ -392,8 +438,7 @@ def run_fit(args: argparse.Namespace) -> int:
                                            fade=args.fade),
                         steps=args.steps, seed=args.seed, patience=args.patience,
                         min_improvement=args.min_improvement,
-                        starts=starts, keep=args.keep, keep_first=args.keep_first,
-                        start_scale=args.start_scale)
+                        starts=starts, keep_first=args.keep_first, **_rounds(args))
     found = _unique(noted + during + list(result.warnings))
     out = Path(args.output)
     try:
