@@ -143,11 +143,11 @@ def test_keep_carries_the_best_starts_through_and_the_lowest_final_loss_wins(pro
     assert [f.start for f in kept.finalists] == [0]  # the first is the best: no duplicate
 
 
-def test_rounds_run_the_survivors_on_and_keep_the_best(problem, monkeypatch):
+def test_rounds_run_the_survivors_on_and_keep_the_best(problem, monkeypatch, tmp_path):
     """`start_steps=(1, 1), start_scale=(1, 2), keep=(2, 1)`: all four starts one step at full
     size, the two best one more step on the 2× coarser grid from where they stopped, the best
     of those the finalist; `keep_first` carries the first start through every round."""
-    params, objective, y_init, _ = problem
+    params, objective, y_init, target = problem
     rng = np.random.default_rng(1)
     starts = np.stack([y_init, y_init + 0.05 * rng.standard_normal(params.size),
                        np.zeros(params.size), y_init + 0.1 * rng.standard_normal(params.size)])
@@ -174,6 +174,11 @@ def test_rounds_run_the_survivors_on_and_keep_the_best(problem, monkeypatch):
     assert np.isnan(second).sum() == 2 and np.all(np.isfinite(second[best2]))
     np.testing.assert_array_equal(second[best2], b2.loss)
     assert [f.start for f in result.finalists] == [int(best2[np.argmin(b2.loss)])]
+    # result.json (the CLI's): every round's losses, null where a start did not take part
+    written = json.loads(write_outputs(tmp_path, result, [target])["result"].read_text())
+    rounds = written["multistart_round_losses"]
+    assert rounds[0] == pytest.approx(first.tolist(), rel=1e-12)
+    assert [v is None for v in rounds[1]] == np.isnan(second).tolist()
     # keep_first: the first start is the worst here; it survives both rounds, last
     calls.clear()
     order = np.argsort(b1.loss)

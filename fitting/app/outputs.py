@@ -247,6 +247,9 @@ def _write_all(folder: Path, final: Path, result: FitResult, spec: sf.SceneSpec 
         targets=list(target_files) if target_files is not None else None,
         multistart_losses=None if result.start_losses is None else [
             _finite(v) for v in np.asarray(result.start_losses).tolist()],
+        multistart_round_losses=[[_finite(v) for v in np.asarray(losses).tolist()]
+                                 for losses in result.round_losses]
+        if len(result.round_losses) > 1 else None,
         multistart_finalists=[OrderedDict(start=f.start, loss=_finite(f.loss), steps=f.steps,
                                           stopped=f.stopped)
                               for f in result.finalists] or None,
