@@ -109,6 +109,7 @@ from diffrast.cli import PROG, UsageError, check_output_folder, int_at_least, po
 
 from .free import parse_free
 from .lights import add_lights_command
+from .multistart import add_multistart_arguments, check_multistart, round_options
 from .scenes import camera_from_spec, scene_from_spec
 
 __all__ = ["add_fit_command", "add_demo_command", "add_fit_arguments", "add_demo_arguments",
@@ -142,21 +143,7 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--atol", type=positive_float, default=1e-8, metavar="A",
                    help="the solver's absolute Cauchy tolerance (1e-8)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of --starts (0)")
-    p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
-                   help="multi-start: K initial guesses, run together (1)")
-    p.add_argument("--keep", type=_per_round, default=(1,), metavar="K2[,K2...]",
-                   help="multi-start: carry the K2 best starts through the whole fit (1); "
-                        "a list: how many each round keeps")
-    p.add_argument("--start-scale", type=_per_round, default=(1,), metavar="F[,F...]",
-                   help="multi-start: the starts' first steps on images F times smaller (1); "
-                        "a list: each round's")
-    p.add_argument("--start-steps", type=_per_round, default=None, metavar="N[,N...]",
-                   help="multi-start: the starts' first steps (10); a list: each round's")
-    p.add_argument("--keep-first", action="store_true",
-                   help="multi-start: carry the scene file's own start through as well")
-    p.add_argument("--rotation-starts", action="store_true",
-                   help="multi-start: the K starts rotate the free pose evenly over SO(3) "
-                        "(instead of random perturbations)")
+    add_multistart_arguments(p)
     p.add_argument("--mode", choices=("auto", "hard", "soft"), default="auto",
                    help="render mode while fitting (auto: soft when pose/camera is free)")
     p.add_argument("--sigma", type=positive_float, metavar="S",
@@ -298,61 +285,13 @@ def _load_target(path: str):
         raise UsageError(f"{path}: cannot read target image: {e}") from None
 
 
-def _per_round(text: str) -> tuple[int, ...]:
-    """argparse `type=`: `N` or `N,N,...` (one per multi-start round), integers >= 1."""
-    parse = int_at_least(1)
-    return tuple(parse(part.strip()) for part in text.split(","))
-
-
-def _shown(values: tuple[int, ...]) -> str:
-    return ",".join(map(str, values))
-
-
-def _check_rounds(args) -> None:
-    """`--start-steps`, `--start-scale`, `--keep` against each other and `--starts`."""
-    given = {"--start-steps": args.start_steps or (10,), "--start-scale": args.start_scale,
-             "--keep": args.keep}
-    lists = {flag: len(v) for flag, v in given.items() if len(v) > 1}
-    if len(set(lists.values())) > 1:
-        raise UsageError("--start-steps, --start-scale and --keep give one value per "
-                         "multi-start round, as many each: got "
-                         + ", ".join(f"{n} for {flag}" for flag, n in lists.items()))
-    if args.keep[0] > args.starts:
-        need = "as many" if len(args.keep) == 1 else str(args.keep[0])
-        raise UsageError(f"--keep {_shown(args.keep)} needs at least {need} --starts (got "
-                         f"{args.starts})")
-    if any(b > a for a, b in zip(args.keep, args.keep[1:])):
-        raise UsageError(f"--keep {_shown(args.keep)}: each round keeps at most as many "
-                         f"starts as the one before")
-    if args.start_steps is not None and args.starts == 1:
-        raise UsageError(f"--start-steps {_shown(args.start_steps)} sets the first steps of "
-                         f"a multi-start: it needs --starts K (K > 1)")
-
-
-def _rounds(args) -> dict:
-    """`fit`'s `start_steps`, `start_scale`, `keep`: ints, or tuples for several rounds."""
-    out = {"start_scale": args.start_scale, "keep": args.keep}
-    if args.start_steps is not None:
-        out["start_steps"] = args.start_steps
-    return {k: v[0] if len(v) == 1 else v for k, v in out.items()}
-
-
 def _inputs(args):
     """Validated `(spec, cameras, targets)`; raises UsageError / SceneFileError.
 
     Numeric options are range-checked by argparse (`type=`); the output folder is checked
     here, before anything is loaded or fitted."""
     check_output_folder(Path(args.output))
-    _check_rounds(args)
-    if max(args.start_scale) > 1 and args.starts == 1:
-        raise UsageError(f"--start-scale {_shown(args.start_scale)} scales the first steps "
-                         f"of a multi-start: it needs --starts K (K > 1)")
-    if args.keep_first and args.starts == 1:
-        raise UsageError("--keep-first keeps the first start of a multi-start: it needs "
-                         "--starts K (K > 1)")
-    if args.rotation_starts and args.starts == 1:
-        raise UsageError("--rotation-starts spreads the starts of a multi-start: it needs "
-                         "--starts K (K > 1)")
+    check_multistart(args)
     spec = sf.load_scene_file(args.scene)
     if args.camera and len(args.camera) != len(args.target):
         raise UsageError(f"give one --camera per --target ({len(args.target)} targets, "
@@ -438,7 +377,7 @@ def run_fit(args: argparse.Namespace) -> int:
                                            fade=args.fade),
                         steps=args.steps, seed=args.seed, patience=args.patience,
                         min_improvement=args.min_improvement,
-                        starts=starts, keep_first=args.keep_first, **_rounds(args))
+                        starts=starts, keep_first=args.keep_first, **round_options(args))
     found = _unique(noted + during + list(result.warnings))
     out = Path(args.output)
     try:
