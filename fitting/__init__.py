@@ -14,7 +14,8 @@ a Gaussian `Prior`) →
 pyramid, robust) → `solvers` (optimistix solvers by name, for the command line) → `driver`
 (the step loop: progress, keep-best, stopping, multi-start) → `fitter` (`fit`,
 `fit_objective`, `FitResult`) → `uncertainty` (standard errors from JᵀJ). `starts` spreads
-a multi-start's rotations evenly over SO(3), `rounds` plans its rounds; `synthetic` makes perturbations, pose errors
+a multi-start's rotations evenly over SO(3), `rounds` plans its rounds;
+`synthetic` makes perturbations, pose errors
 and noise for experiments. `photoset` (`PhotoSet`, `fit_lights`)
 fits one light per photo of a fixed scene (photometric-stereo calibration) with `block_lm`,
 Levenberg–Marquardt through the Schur complement for shared + per-item parameters. Files, terminals and reports live in
