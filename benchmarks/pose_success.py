@@ -20,53 +20,10 @@ diameter. Meshes: `builtin` (diffrast's asymmetric default object), `lmoN` (the 
 vertex-coloured LM-O mesh N from `../shared/datasets/lmo_scene2_subset`, scaled to the
 built-in object's size; skipped when absent), `lmoN@F` (that scan decimated to F faces, its
 vertex colours carried over from the nearest scan vertex: the annealed and multi-start
-methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow). Methods:
-
-* `lm-soft`: Levenberg–Marquardt, soft renderer at σ = 1e-4, γ = 1e-3, 40 steps;
-* `lm-anneal`: the same with σ annealed 3e-3 → 3e-4 → 1e-4 and a 3-level pyramid;
-* `lm-sigma`: the σ annealing alone (no pyramid); `lm-pyramid`: the pyramid alone (σ = 1e-4,
-  40 steps) — the two halves of `lm-anneal`, to tell which one widens the basin;
-* `lm-hard`: Levenberg–Marquardt on the hard renderer (shading gradients only);
-* `adam`: Adam (optax, learning rate 0.02), soft as `lm-anneal`, 300 steps;
-* `multistart`: `lm-anneal` from 8 starts (the initial rotation composed with the identity
-  and 7 rotations by 90°/180° about the axes), 6 steps each, the best continued. The 8
-  starts are one batch spread over every visible device (`fitting.fit(starts=...)`, the
-  sharded multi-start of `fitting.driver.run_batch`; on CPU
-  `XLA_FLAGS=--xla_force_host_platform_device_count=N` gives N host devices), one start
-  after another on each device; the JSON records the device count.
-* `multistart24`: the same from the 24 rotations of the cube (every rotation lies within 62°
-  of one of them; of the 8 above, some lie ~125° away: `--start-coverage`).
-* `multistart24-keep3`: the same, but the 3 best starts after the 6 steps each continue
-  through the whole schedule and the lowest final loss wins (`fitting.fit(keep=3)`): at σ =
-  3e-3 on the coarsest pyramid level a near-symmetric wrong pose can lead after 6 steps.
-* `multistart60-keep3`: the same from the 60 rotations of the icosahedral group (every
-  rotation lies within 44.3° of one of them, 45 % within 30°; the cube's 24: 62.7°, 18 %).
-* `multistart60-keep3-s4`: the same with the 6 first steps on a pixel grid 4× coarser
-  (`fitting.fit(start_scale=4)`: 16² for 64² images, 16× fewer pixels); only the 3
-  finalists render at full size.
-* `multistart240-keep3-s4`: the same from 240 rotations spread evenly over SO(3)
-  (`fitting.starts.rotation_starts(240)`: the identity and a Super-Fibonacci spiral; every
-  rotation within 38° of one of them, 98 % within 30°: `--start-coverage`).
-* `multistart240-keep3-first-s4`: the same, the first start (the initial guess itself) carried
-  through as a fourth finalist when it is not among the 3 best (`fitting.fit(keep_first=True)`).
-* `multistart240-r24-keep3-first-s4`: the same with a second round (`fitting.fit`'s rounds:
-  `start_steps=(6, 6), start_scale=(4, 2), keep=(24, 3)`): the 24 best starts after the 6
-  steps at 16² (and the first start) take 6 more at 32², and the 3 best of those (and the
-  first) are the finalists.
-
-`METHOD+fade` (e.g. `lm-soft+fade`): the same with `fitting.LossConfig(fade=True)`, the
-colours compared faded to the background where the coverage is below 1/2, and the target
-formed the same way (`fitting.losses.fade_to_background`). Without it the soft blend's colour
-jumps where a pixel's last, nearly transparent candidate leaves the cut-off radius (the
-background's softmax weight vanishes for γ = 1e-3), a discontinuity of the loss in the pose
-that stalls Levenberg–Marquardt when the target's silhouette is elsewhere.
-
-Renders per fit: `lm-*` and `multistart*` count one render per residual evaluation and one per
-Jacobian column (6) per step (every start's and every finalist's steps; `-s4`'s start
-renders, of 16× fewer pixels, count as one each too); Adam one render and one backward pass
-(about 3 renders) per step. Each trial's row records, for the multi-starts,
-`winner`: the rank, by loss after the first steps (after the last round, for `-r24`), of
-the start that won (0: the best).
+methods' σ = 3e-3 candidate lists make the full 12k–31k-face scans too slow). Methods
+(`METHOD[+fade]`): see `benchmarks.pose_methods`, which also counts the renders of a fit.
+Each trial's row records, for the multi-starts, `winner`: the rank, by loss after the first
+steps (after the last round, for `-r24`), of the start that won (0: the best).
 Writes `pose_success.json`, `pose_success.md` (the table) and `pose_success.png` (success rate
 against the perturbation), each atomically. `--merge` runs nothing: it writes the same three
 files for the rows of earlier runs' `pose_success.json` (e.g. the halves of one experiment
@@ -75,7 +32,7 @@ two files must agree, and the files must share the image size. Under the table,
 `pose_success.md` gives each cell's 95 % Clopper–Pearson interval and, for the multi-starts,
 how many successes a start other than the best after the first steps won.
 `--start-coverage` prints how far uniformly random rotations lie from the nearest start of
-the 8- and 24-start grids and of the 60 rotations of the icosahedral group.
+each multi-start grid (8, 24, 60 and 240 starts).
 """
 
 from __future__ import annotations
@@ -89,11 +46,9 @@ import time
 
 import numpy as np
 
+from .pose_methods import METHODS, fit_pose, parse_method, start_grids
+
 LEVELS = ("15", "30", "60", "90", "uniform")
-METHODS = ("lm-soft", "lm-anneal", "lm-sigma", "lm-pyramid", "lm-hard", "adam", "multistart",
-           "multistart24", "multistart24-keep3", "multistart60-keep3", "multistart60-keep3-s4",
-           "multistart240-keep3-s4", "multistart240-keep3-first-s4",
-           "multistart240-r24-keep3-first-s4")
 DIAMETER = 1.9  # the built-in object's (its farthest vertex is at 0.95)
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "datasets" \
     / "lmo_scene2_subset"
@@ -197,104 +152,16 @@ def trial_poses(level: str, seed: int):
     return target.astype(_dtype()), initial.astype(_dtype())
 
 
-def _cube_starts() -> np.ndarray:
-    """Rotation vectors of the identity and 7 rotations by 90°/180° about the axes."""
-    h, f = math.pi / 2, math.pi
-    return np.array([[0, 0, 0], [h, 0, 0], [-h, 0, 0], [0, h, 0], [0, -h, 0], [0, 0, h],
-                     [0, 0, -h], [f, 0, 0]], np.float64)
-
-
-def _cube_group() -> np.ndarray:
-    """Rotation vectors of the 24 rotations of the cube (scipy's octahedral group): every
-    rotation is within 62.8° of one of them (8 cube starts: some ~125° away)."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.create_group("O").as_rotvec()
-
-
-def _icosahedral_group() -> np.ndarray:
-    """Rotation vectors of the 60 rotations of the icosahedron (scipy's group "I"): every
-    rotation is within 44.3° of one of them."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.create_group("I").as_rotvec()
-
-
-def parse_method(method: str) -> tuple[str, bool]:
-    """`METHOD[+fade]` -> `(METHOD, fade)`; a ValueError names an unknown method or option."""
-    base, plus, option = method.partition("+")
-    if base not in METHODS or (plus and option != "fade"):
-        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)} "
-                         "(each optionally with +fade)")
-    return base, bool(plus)
-
-
-def run_trial(scene, target_pose, initial_pose, method: str, size: int):
-    """One fit; returns `(success, rotation error °, translation error, renders, seconds,
-    winner)`, `winner` the rank (by loss after the first steps) of the multi-start that won
-    (0: the best start; None for single starts)."""
-    import dataclasses
-
-    import optax
-
-    import diffrast as dr
+def run_trial(scene, target_pose, initial_pose, method: str):
+    """One fit (`pose_methods.fit_pose`); returns `(success, rotation error °, translation
+    error, renders, seconds, winner)`, `winner` the rank (by loss after the first steps) of
+    the multi-start that won (0: the best start; None for single starts)."""
     import fitting as ft
 
-    method, fade = parse_method(method)
-    starts = 0  # the multi-starts' count, for the renders
-    soft = dr.RenderSettings(mode="soft", sigma=1e-4, gamma=1e-3)
-    true = dataclasses.replace(scene, model=target_pose)
-    out = dr.render(true, soft)
-    rgb = ft.losses.fade_to_background(out.rgb, out.alpha, soft.background) if fade else out.rgb
-    target = ft.Target(rgb, mask=out.alpha)
-    initial = dataclasses.replace(scene, model=initial_pose)
-    free = ft.Free(lambda s: s.model, ft.Rigid)
-    anneal = [(3e-3, 3e-2, 12), (3e-4, 3e-3, 12), (1e-4, 1e-3, 16)]
-    lm = ft.solvers.LevenbergMarquardt(rtol=1e-6, atol=1e-8)
-    options = dict(patience=4, uncertainty=False)
-    flat, pyramid = ft.LossConfig(fade=fade), ft.LossConfig(pyramid_levels=3, fade=fade)
     start = time.perf_counter()
-    if method == "lm-soft":
-        r = ft.fit(initial, [target], free, lm, settings=soft, steps=40, loss=flat,
-                   **options)
-    elif method == "lm-anneal":
-        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
-                   **options)
-    elif method == "lm-sigma":
-        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=flat,
-                   **options)
-    elif method == "lm-pyramid":
-        r = ft.fit(initial, [target], free, lm, settings=soft, steps=40, loss=pyramid,
-                   **options)
-    elif method == "lm-hard":
-        r = ft.fit(initial, [target], free, lm, settings=dr.RenderSettings(mode="hard"),
-                   steps=40, loss=flat, **options)
-    elif method == "adam":
-        r = ft.fit(initial, [target], free, optax.adam(0.02), settings=soft,
-                   schedule=[(s, g, 100) for s, g, _ in anneal], loss=pyramid, patience=30,
-                   uncertainty=False)
-    else:  # multistart, multistart24[-keep3], multistart60-keep3[-s4],
-        # multistart240[-r24]-keep3[-first]-s4 (parse_method refused others): the grid by the
-        # name's first part
-        rotations = {"multistart": _cube_starts, "multistart24": _cube_group,
-                     "multistart60": _icosahedral_group,
-                     "multistart240": lambda: ft.starts.rotation_starts(240),
-                     }[method.split("-")[0]]()
-        ys = np.zeros((len(rotations), 6))
-        ys[:, :3] = rotations
-        starts = len(ys)
-        keep, scale = 3 if "-keep3" in method else 1, 4 if method.endswith("-s4") else 1
-        rounds = (dict(start_steps=(6, 6), start_scale=(scale, scale // 2), keep=(24, keep))
-                  if "-r24" in method else dict(start_steps=6, start_scale=scale, keep=keep))
-        r = ft.fit(initial, [target], free, lm, settings=soft, schedule=anneal, loss=pyramid,
-                   starts=ys, keep_first="-first" in method, **rounds, **options)
+    r, renders = fit_pose(scene, target_pose, initial_pose, method)
     seconds = time.perf_counter() - start
     deg, dist = ft.synthetic.pose_error(r.scene.model, target_pose)
-    per_step = 3 if method == "adam" else 7
-    steps = sum(f.steps for f in r.finalists) if starts else r.steps
-    # every round's starts: 6 steps of 7 renders each (NaN: a start that did not reach it)
-    renders = per_step * steps + sum(int(np.sum(~np.isnan(losses))) * 6 * 7
-                                     for losses in r.round_losses)
     return deg < 1.0 and dist < 0.01 * DIAMETER, deg, dist, renders, seconds, r.winner
 
 
@@ -488,12 +355,11 @@ def main(argv=None) -> int:
                    help="write the outputs of earlier runs' rows instead of running")
     args = p.parse_args(argv)
     if args.start_coverage:
-        from fitting.starts import rotation_starts
-
-        grids = {"multistart (8)": _cube_starts(), "multistart24 (cube group)": _cube_group(),
-                 "multistart60 (icosahedral group)": _icosahedral_group(),
-                 "multistart240 (rotation_starts)": rotation_starts(240)}
-        for name, rotvecs in grids.items():
+        names = {"multistart": "multistart (8)", "multistart24": "multistart24 (cube group)",
+                 "multistart60": "multistart60 (icosahedral group)",
+                 "multistart240": "multistart240 (rotation_starts)"}
+        for key, rotvecs in start_grids().items():
+            name = names[key]
             c = start_coverage(rotvecs)
             print(f"{name}: nearest start at most {c['max']:.1f}°, median {c['median']:.1f}°; "
                   f"{100 * c['within30']:.0f} % within 30°, {100 * c['within60']:.0f} % within "
@@ -544,7 +410,7 @@ def main(argv=None) -> int:
                     seed = args.seed + 1000 * _level_key(lv) + k
                     target_pose, initial_pose = trial_poses(lv, seed)
                     ok, deg, dist, renders, seconds, winner = run_trial(
-                        scene, target_pose, initial_pose, method, args.size)
+                        scene, target_pose, initial_pose, method)
                     rows.append(dict(mesh=mesh_name, level=lv, method=method, seed=seed,
                                      success=bool(ok), rotation_deg=deg,
                                      translation=dist / DIAMETER, renders=renders,

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import fitting as ft
+from benchmarks import pose_methods as pm
 from benchmarks import pose_success as ps
 
 
@@ -30,7 +31,7 @@ def test_uniform_level_spreads_over_rotations():
 def test_cube_starts_are_distinct_rotations():
     from scipy.spatial.transform import Rotation
 
-    R = Rotation.from_rotvec(ps._cube_starts()).as_matrix()
+    R = Rotation.from_rotvec(pm.cube_starts()).as_matrix()
     gaps = [np.linalg.norm(a - b) for i, a in enumerate(R) for b in R[i + 1:]]
     assert min(gaps) > 1.0
 
@@ -41,7 +42,7 @@ def test_cube_group_covers_every_rotation_within_62_degrees():
     leave rotations 120° away)."""
     from scipy.spatial.transform import Rotation
 
-    R = Rotation.from_rotvec(ps._cube_group()).as_matrix()
+    R = Rotation.from_rotvec(pm.cube_group()).as_matrix()
     assert len(R) == 24
     np.testing.assert_allclose(np.abs(R).sum(axis=1), 1.0, atol=1e-12)  # one ±1 per row
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
@@ -54,11 +55,11 @@ def test_cube_group_covers_every_rotation_within_62_degrees():
 
     assert nearest(R).max() < 62.8  # the octahedral group's covering radius is 62.8°
     # `--start-coverage` (start_coverage) measures the same distances on the same draws
-    c = ps.start_coverage(ps._cube_group(), samples=3000, seed=0)
+    c = ps.start_coverage(pm.cube_group(), samples=3000, seed=0)
     assert c["max"] == pytest.approx(nearest(R).max(), abs=1e-4)
     for limit in (30, 60):  # one draw's slack: a draw at the limit may round either way
         assert c[f"within{limit}"] == pytest.approx(np.mean(nearest(R) < limit), abs=1.5 / 3000)
-    cube8 = Rotation.from_rotvec(ps._cube_starts()).as_matrix()
+    cube8 = Rotation.from_rotvec(pm.cube_starts()).as_matrix()
     assert nearest(cube8).max() > 110
 
 
@@ -190,12 +191,12 @@ def test_each_method_fits_as_documented(monkeypatch):
     renders = {}
     for method in ps.METHODS + tuple(m + "+fade" for m in ps.METHODS):
         ok, deg, dist, renders[method], _, winner = ps.run_trial(scene, target_pose,
-                                                                 initial_pose, method, 16)
+                                                                 initial_pose, method)
         assert ok and deg < 1e-3 and dist < 1e-6, method
         assert winner == (0 if method.startswith("multistart") else None), method
     for bad in ("lm-magic", "lm-soft+blur"):
         with pytest.raises(ValueError, match="unknown method"):
-            ps.run_trial(scene, target_pose, initial_pose, bad, 16)
+            ps.run_trial(scene, target_pose, initial_pose, bad)
     # +fade: every loss fades, and so does the target (below half coverage it differs).
     plain, faded = calls["lm-soft"]["target"], calls["lm-soft+fade"]["target"]
     np.testing.assert_array_equal(plain.mask, faded.mask)
@@ -244,6 +245,13 @@ def test_each_method_fits_as_documented(monkeypatch):
     assert renders["multistart240-keep3-s4"] == 3 * 35 + 240 * 6 * 7
     # the second round: the 24 best and the first start, 6 steps each
     assert renders["multistart240-r24-keep3-first-s4"] == 3 * 35 + (240 + 25) * 6 * 7
+    # each round's own step count: 2 steps for the 240, 5 for the 25
+    options = pm.multistart_options
+    monkeypatch.setattr(pm, "multistart_options",
+                        lambda m: dict(options(m), start_steps=(2, 5)))
+    method = "multistart240-r24-keep3-first-s4"
+    _, count = pm.fit_pose(scene, target_pose, initial_pose, method)
+    assert count == 3 * 35 + 240 * 2 * 7 + 25 * 5 * 7
 
 
 def test_loss_jump_probe_compares_the_loss_with_its_linearisation(tmp_path, capsys):
