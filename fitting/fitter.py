@@ -370,20 +370,28 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     if keep_first and ys is None:
         raise ValueError("fit(keep_first=True) keeps a multi-start's first start: it needs "
                          "starts (fit(starts=...))")
-    # The coarse grids' objectives at the first stage's σ, planned at the starts (refuses a
-    # size that a start_scale does not divide before anything compiles).
-    coarse = {f: objective.with_soft(*stages[0][:2]).downscaled(f, margin=margin, y=ys)
-              for f in sorted({r.scale for r in rounds} - {1})}
-    # Enough fragment slots for the largest σ of the schedule (only grows: no recompilation
-    # when the objective's own capacity suffices).
+    for f in sorted({r.scale for r in rounds} - {1}):
+        objective.params.downscaled(f)  # refuses a size f does not divide, before any compile
     sigma_max, gamma_max, _ = max(stages)
-    obj = objective.with_soft(sigma_max, gamma_max).replan(
-        y_init if ys is None else ys, margin, grow_only=True)
+
+    def planned(o, at):
+        # Enough fragment slots at the points `at` for the largest σ of the schedule (only
+        # grows: no recompilation when the capacity `o` has suffices).
+        return o.with_soft(sigma_max, gamma_max).replan(at, margin, grow_only=True)
+
+    obj = objective
     if ys is not None:  # the rounds: each runs the survivors of the one before (module doc)
         sigma, gamma, _ = stages[0]
-        survivors, points, round_losses = np.arange(len(ys)), ys, []
+        survivors, points, round_losses, coarse = np.arange(len(ys)), ys, [], {}
         for rnd in rounds:
-            first = obj.with_soft(sigma, gamma) if rnd.scale == 1 else coarse[rnd.scale]
+            # Planned at this round's own points (a coarse round at the first stage's σ).
+            if rnd.scale == 1:
+                first = planned(obj, points).with_soft(sigma, gamma)
+            elif rnd.scale in coarse:
+                first = coarse[rnd.scale].replan(points, margin, grow_only=True)
+            else:
+                first = objective.with_soft(sigma, gamma).downscaled(rnd.scale, margin=margin,
+                                                                     y=points)
             for _ in range(3):
                 batch = driver.run_batch(first, solver_obj, points, max_steps=rnd.steps,
                                          progress=progress)
@@ -406,6 +414,7 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
             if batch.stopped == "interrupted":
                 break
         start_losses = round_losses[0]
+    obj = planned(obj, y_init if ys is None else points)  # where the schedule runs from
     background = []
 
     def warm_jacobian(state):

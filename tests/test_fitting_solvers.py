@@ -152,6 +152,20 @@ def test_rounds_run_the_survivors_on_and_keep_the_best(problem, monkeypatch, tmp
     starts = np.stack([y_init, y_init + 0.05 * rng.standard_normal(params.size),
                        np.zeros(params.size), y_init + 0.1 * rng.standard_normal(params.size)])
     calls, real = [], ft.driver.run_batch
+    planned_at = {"downscaled": [], "replan": []}
+    real_downscaled, real_replan = ft.Objective.downscaled, ft.Objective.replan
+
+    def downscaled(self, factor, *, margin=1.25, y=None):
+        planned_at["downscaled"].append(np.asarray(y))
+        return real_downscaled(self, factor, margin=margin, y=y)
+
+    def replan(self, ys, margin=1.25, *, grow_only=False):
+        if grow_only:  # the fit's own planning (a downscaled objective's is not)
+            planned_at["replan"].append(np.asarray(ys))
+        return real_replan(self, ys, margin, grow_only=grow_only)
+
+    monkeypatch.setattr(ft.Objective, "downscaled", downscaled)
+    monkeypatch.setattr(ft.Objective, "replan", replan)
 
     def spy(obj, solver, ys, **kw):
         out = real(obj, solver, ys, **kw)
@@ -174,6 +188,13 @@ def test_rounds_run_the_survivors_on_and_keep_the_best(problem, monkeypatch, tmp
     assert np.isnan(second).sum() == 2 and np.all(np.isfinite(second[best2]))
     np.testing.assert_array_equal(second[best2], b2.loss)
     assert [f.start for f in result.finalists] == [int(best2[np.argmin(b2.loss)])]
+    # each round's capacity is planned at its own points (the coarse round at its 2
+    # survivors, not at all 4 starts), the finalists' at theirs
+    assert [np.asarray(a).shape[0] for a in planned_at["downscaled"]] == [2]
+    np.testing.assert_array_equal(planned_at["downscaled"][0], ys2)
+    assert [np.atleast_2d(a).shape[0] for a in planned_at["replan"]] == [4, 1]
+    np.testing.assert_array_equal(planned_at["replan"][0], starts)
+    np.testing.assert_array_equal(planned_at["replan"][1][0], np.asarray(b2.y)[np.argmin(b2.loss)])
     # result.json (the CLI's): every round's losses, null where a start did not take part
     written = json.loads(write_outputs(tmp_path, result, [target])["result"].read_text())
     rounds = written["multistart_round_losses"]
