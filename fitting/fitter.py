@@ -35,7 +35,8 @@ keep=(24, 3)`: 240 starts 6 steps at a quarter of the size, the 24 best 6 more a
 size, the 3 best through the whole schedule — a second look at a short list costs little and
 ranks better than the first steps on the coarsest grid alone.
 The fragment capacity is grown (never shrunk) to what the schedule's largest σ needs at the
-start; an overflow during the fit re-plans it (with `margin`) where it happened and resumes.
+start (a multi-start: each round's at its own survivors, the finalists' at theirs); an
+overflow during the fit re-plans it (with `margin`) where it happened and resumes.
 """
 
 from __future__ import annotations
