@@ -159,7 +159,26 @@ def pack(keep: Bool[Array, " C"]) -> Packed:
     return Packed(index=index, count=count)
 
 
+PREFIX_BLOCK = 32
+
+
 def prefix_count(flags: Bool[Array, " N"]) -> Int[Array, " N"]:
-    """`cumsum(flags)` as int32, by a parallel prefix (`lax.associative_scan`): exact, and on
-    XLA:CPU 6× faster than `jnp.cumsum` for a million flags (2.7 against 16 ms)."""
-    return jax.lax.associative_scan(jnp.add, flags.astype(jnp.int32))
+    """`cumsum(flags)` as int32, exact, in blocks: each block of `PREFIX_BLOCK` flags summed
+    by an integer product with a triangular matrix of ones, the block totals the same way
+    one level up (`⌈log32 N⌉` levels), each block then offset by the totals before it.
+
+    On XLA:CPU, for 1.18 M flags (the standard soft scene's slots): 1.3 ms against 4.4 ms
+    for `jnp.cumsum` and 1.1 ms for `lax.associative_scan`, whose tree of strided slices is
+    ~740 HLO instructions (this: 78) and cost each soft render program ~1 s of compilation.
+    """
+    def level(x):
+        n = x.shape[0]
+        rows = jnp.pad(x, (0, -n % PREFIX_BLOCK)).reshape(-1, PREFIX_BLOCK)
+        upper = jnp.triu(jnp.ones((PREFIX_BLOCK, PREFIX_BLOCK), jnp.int32))  # [i ≤ j]
+        inclusive = jax.lax.dot(rows, upper, preferred_element_type=jnp.int32)
+        totals = inclusive[:, -1]
+        if totals.shape[0] > 1:
+            inclusive = inclusive + (level(totals) - totals)[:, None]  # totals before
+        return inclusive.reshape(-1)[:n]
+
+    return level(flags.astype(jnp.int32))

@@ -226,3 +226,17 @@ def test_pack_is_a_stable_partition(fraction):
     np.testing.assert_array_equal(np.asarray(prefix_count(jnp.asarray(keep))), np.cumsum(keep))
     np.testing.assert_array_equal(np.asarray(packed.valid(jnp.int32(4990), 20)),
                                   4990 + np.arange(20) < keep.sum())
+
+
+def test_prefix_count_is_exact_at_every_block_boundary():
+    """`prefix_count` (blocks of `PREFIX_BLOCK`, one level per factor of 32) equals numpy's
+    cumsum for lengths below, at and past one, two and three levels of blocks."""
+    from diffrast.visibility import PREFIX_BLOCK, prefix_count
+
+    rng = np.random.default_rng(5)
+    b = PREFIX_BLOCK
+    for n in (1, 2, b - 1, b, b + 1, b * b - 1, b * b, b * b + 1, b ** 3 + 7, 70_001):
+        for fraction in (0.0, 0.5, 1.0):
+            keep = rng.uniform(size=n) < fraction
+            np.testing.assert_array_equal(np.asarray(prefix_count(jnp.asarray(keep))),
+                                          np.cumsum(keep), err_msg=f"n={n}")
