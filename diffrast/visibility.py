@@ -169,7 +169,8 @@ def prefix_count(flags: Bool[Array, " N"]) -> Int[Array, " N"]:
 
     On XLA:CPU, for 1.18 M flags (the standard soft scene's slots): 1.3 ms against 4.4 ms
     for `jnp.cumsum` and 1.1 ms for `lax.associative_scan`, whose tree of strided slices is
-    ~740 HLO instructions (this: 78) and cost each soft render program ~1 s of compilation.
+    ~740 HLO instructions (this: 78) and cost each soft render program 0.3–1 s of
+    compilation (benchmarks/RESULTS.md, "fifth look").
     """
     def level(x):
         n = x.shape[0]

@@ -194,7 +194,8 @@ def test_rounds_run_the_survivors_on_and_keep_the_best(problem, monkeypatch, tmp
     np.testing.assert_array_equal(planned_at["downscaled"][0], ys2)
     assert [np.atleast_2d(a).shape[0] for a in planned_at["replan"]] == [4, 1]
     np.testing.assert_array_equal(planned_at["replan"][0], starts)
-    np.testing.assert_array_equal(planned_at["replan"][1][0], np.asarray(b2.y)[np.argmin(b2.loss)])
+    np.testing.assert_array_equal(planned_at["replan"][1][0],
+                                  np.asarray(b2.y)[np.argmin(b2.loss)])
     # result.json (the CLI's): every round's losses, null where a start did not take part
     written = json.loads(write_outputs(tmp_path, result, [target])["result"].read_text())
     rounds = written["multistart_round_losses"]
