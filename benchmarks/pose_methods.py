@@ -92,20 +92,27 @@ def icosahedral_group() -> np.ndarray:
     return Rotation.create_group("I").as_rotvec()
 
 
-def start_grids() -> dict:
-    """`{name: rotation vectors [S 3]}` of every multi-start grid, by the methods' first part
-    (`multistart`, `multistart24`, `multistart60`, `multistart240`)."""
+def _rotation_starts_240() -> np.ndarray:
     from fitting.starts import rotation_starts
 
-    return {"multistart": cube_starts(), "multistart24": cube_group(),
-            "multistart60": icosahedral_group(), "multistart240": rotation_starts(240)}
+    return rotation_starts(240)
+
+
+# The multi-start grids by the methods' first part.
+GRIDS = {"multistart": cube_starts, "multistart24": cube_group,
+         "multistart60": icosahedral_group, "multistart240": _rotation_starts_240}
+
+
+def start_grids() -> dict:
+    """`{name: rotation vectors [S 3]}` of every multi-start grid (`GRIDS`, each made)."""
+    return {name: make() for name, make in GRIDS.items()}
 
 
 def multistart_options(method: str) -> dict:
     """The `fitting.fit` multi-start arguments of a `multistart*` method (`parse_method`'s
     base): the grid by the name's first part as 6-vectors (rotation, zero translation), the
     rounds (`-r24`: two), `keep` (`-keep3`), `keep_first` (`-first`), the coarse grid (`-s4`)."""
-    rotations = start_grids()[method.split("-")[0]]
+    rotations = GRIDS[method.split("-")[0]]()  # only the grid the method uses
     ys = np.zeros((len(rotations), 6))
     ys[:, :3] = rotations
     keep, scale = 3 if "-keep3" in method else 1, 4 if method.endswith("-s4") else 1
