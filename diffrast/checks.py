@@ -23,12 +23,20 @@ raised on the host and reported through a `jax.errors.JaxRuntimeError`.
 `traced_checks(mode)` sets the mode while a program is *traced* (it is read at trace time, so
 a compiled program keeps the mode it was traced with: jit entry points that use it pass the
 mode as a static argument or set it inside their body).
+
+Outside any `traced_checks` block the mode is `$DIFFRAST_TRACED_CHECKS` (`raise` or `nan`;
+unset or empty: `raise`), read when a check is traced. Setting it to `nan` makes a user's own
+jitted programs around `render` storable in the persistent compilation cache, so a new
+process loads them instead of compiling again; a failed check then shows as NaN outputs
+instead of an exception (the test suite runs so, and its tests of the exceptions ask for
+`traced_checks("raise")`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import contextvars
+import os
 from collections.abc import Iterator
 
 import equinox as eqx
@@ -39,8 +47,17 @@ from jaxtyping import Array, ArrayLike, Bool, PyTree
 from ._manual import in_manual_mesh, vary_like
 
 MODES = ("raise", "nan")
-_MODE: contextvars.ContextVar[str] = contextvars.ContextVar("diffrast.traced_checks",
-                                                            default="raise")
+ENV = "DIFFRAST_TRACED_CHECKS"
+_MODE: contextvars.ContextVar[str | None] = contextvars.ContextVar("diffrast.traced_checks",
+                                                                   default=None)
+
+
+def _env_mode() -> str:
+    value = os.environ.get(ENV, "").strip().lower()
+    if value and value not in MODES:
+        raise ValueError(f"the environment variable {ENV} must be one of {MODES} (or unset); "
+                         f"got {os.environ[ENV]!r}")
+    return value or "raise"
 
 
 @contextlib.contextmanager
@@ -62,8 +79,10 @@ def traced_checks(mode: str) -> Iterator[None]:
 
 
 def traced_checks_mode() -> str:
-    """The mode `check` uses now: `"raise"` (default) or `"nan"` (inside `traced_checks`)."""
-    return _MODE.get()
+    """The mode `check` uses now: the innermost `traced_checks` block's, else
+    `$DIFFRAST_TRACED_CHECKS` (`"raise"` when unset)."""
+    mode = _MODE.get()
+    return _env_mode() if mode is None else mode
 
 
 def check(out: PyTree, bad: Bool[ArrayLike, "..."], message: str) -> PyTree:
@@ -80,7 +99,7 @@ def check(out: PyTree, bad: Bool[ArrayLike, "..."], message: str) -> PyTree:
 
     `out`, unchanged where no check fails.
     """
-    if _MODE.get() == "raise":
+    if traced_checks_mode() == "raise":
         if in_manual_mesh():
             return _check_manual(out, bad, message)
         return eqx.error_if(out, bad, message)

@@ -25,6 +25,14 @@ the suite's compile time) is marked `slow` here, as are the `@pytest.mark.slow` 
 the fast modules. Measured cold on this 2-core machine (2026-12-22): these 15 modules'
 441 fast tests take 172 s on one worker, about 90 s with the default two. CI runs everything.
 
+Run-time checks: the tests' own jitted programs around `render` are traced with
+`DIFFRAST_TRACED_CHECKS=nan` (unless the environment sets it; every subprocess inherits it), so
+the persistent cache can store them too: in the default mode, `"raise"`, each holds an
+`eqx.error_if` host callback, which XLA cannot serialise, so every run of the suite compiled
+them again (167 such programs, among them the largest gradient checks). A failed check then
+makes the outputs NaN, which fails any comparison; the tests of the exceptions themselves run
+with the `raising_checks` fixture (the library's default), and the suite passes with `DIFFRAST_TRACED_CHECKS=raise` too.
+
 Memory maps: XLA:CPU maps a few memory regions per compiled program and Linux allows a process
 `vm.max_map_count` (65,530 by default) of them; a test worker that has compiled thousands of
 programs runs out, and XLA's next compilation segfaults (`backend_compile_and_load`; seen in
@@ -37,6 +45,7 @@ import os
 import pathlib
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+os.environ.setdefault("DIFFRAST_TRACED_CHECKS", "nan")  # see the module docstring
 FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAG).strip()
@@ -94,6 +103,13 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.name not in FAST_MODULES:
             item.add_marker(slow)
+
+
+@pytest.fixture
+def raising_checks(monkeypatch):
+    """Checks on traced values raise (`eqx.error_if`), the library's default, in this test and
+    its subprocesses (the suite's default is `DIFFRAST_TRACED_CHECKS=nan`, module docstring)."""
+    monkeypatch.setenv("DIFFRAST_TRACED_CHECKS", "raise")
 
 
 SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"

@@ -47,7 +47,7 @@ def test_planned_capacity_never_overflows_and_is_complete():
     assert float(out.fragments_needed) > 4 * SIZE * SIZE + 2 * 2 * MESH.faces.shape[0]
 
 
-def test_overflow_under_jit_raises():
+def test_overflow_under_jit_raises(raising_checks):
     @jax.jit
     def f(vertices):
         mesh = dr.Mesh(vertices=vertices, faces=MESH.faces)
@@ -57,7 +57,7 @@ def test_overflow_under_jit_raises():
         f(MESH.vertices).block_until_ready()
 
 
-def test_overflow_under_vmap_raises_when_any_item_overflows():
+def test_overflow_under_vmap_raises_when_any_item_overflows(raising_checks):
     # Planned for a far camera (the stack covers few pixels), then rendered in a batch whose
     # second camera is close (the stack fills the image).
     settings = dr.RenderSettings(
@@ -77,7 +77,7 @@ def test_overflow_under_vmap_raises_when_any_item_overflows():
         batched(jnp.array([30.0, 3.0])).block_until_ready()
 
 
-def test_overflow_under_grad_raises_and_flag_mode_reports_it():
+def test_overflow_under_grad_raises_and_flag_mode_reports_it(raising_checks):
     settings = dr.RenderSettings(mode="soft", capacity=1024)
 
     def loss(vertices):

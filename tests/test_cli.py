@@ -295,7 +295,8 @@ def _overflowing_render(spec):
     return jax.jit(lambda s: diffrast.render(s, small).rgb)(scene).block_until_ready(), 0.0
 
 
-def test_capacity_overflow_under_jit_is_one_line(tmp_path, capsys, monkeypatch):
+def test_capacity_overflow_under_jit_is_one_line(tmp_path, capsys, monkeypatch,
+                                                raising_checks):
     need_renderer()
     scene = tmp_path / "s.toml"
     scene.write_text('[mesh]\nbuiltin = "cube"\n[camera]\nwidth = 8\nheight = 8\n')

@@ -9,6 +9,7 @@ compilation cache stores them, and the command line turns that cache on by defau
   `--no-compile-cache`.
 """
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -38,7 +39,9 @@ def _perspective(fov):
     return dr.transforms.perspective(fov, 1.0, 0.1, 10.0)
 
 
-def test_traced_checks_raise_by_default_and_nan_inside_the_context():
+def test_traced_checks_raise_by_default_and_nan_inside_the_context(monkeypatch):
+    monkeypatch.delenv("DIFFRAST_TRACED_CHECKS", raising=False)  # conftest sets "nan"
+    assert dr.checks.traced_checks_mode() == "raise"
     f = jax.jit(_perspective)
     np.testing.assert_allclose(f(1.0)[1, 1], 1 / np.tan(0.5), rtol=1e-12)
     with pytest.raises(Exception, match="fov_y"):
@@ -52,6 +55,39 @@ def test_traced_checks_raise_by_default_and_nan_inside_the_context():
     with pytest.raises(ValueError, match="traced_checks"):
         with dr.traced_checks("warn"):
             pass
+
+
+def test_the_environment_sets_the_mode_outside_the_context(monkeypatch):
+    monkeypatch.setenv("DIFFRAST_TRACED_CHECKS", " NaN ")
+    assert dr.checks.traced_checks_mode() == "nan"
+    bad = jax.jit(lambda fov: _perspective(fov))(4.0)  # traced with the environment's mode
+    assert np.all(np.isnan(np.asarray(bad)))
+    with dr.traced_checks("raise"):  # the context wins over the environment
+        assert dr.checks.traced_checks_mode() == "raise"
+        with pytest.raises(Exception, match="fov_y"):
+            jax.block_until_ready(jax.jit(lambda fov: _perspective(fov))(4.0))
+    monkeypatch.setenv("DIFFRAST_TRACED_CHECKS", "")
+    assert dr.checks.traced_checks_mode() == "raise"
+    monkeypatch.setenv("DIFFRAST_TRACED_CHECKS", "warn")
+    with pytest.raises(ValueError, match="DIFFRAST_TRACED_CHECKS must be one of"):
+        dr.checks.traced_checks_mode()
+
+
+def test_a_users_jitted_render_is_cacheable_in_nan_mode():
+    """A render inside the user's own `jit`: a host callback (`eqx.error_if`) in mode "raise",
+    none in mode "nan", so only the latter can be stored in the persistent cache."""
+    scene = _scene(8)
+
+    def loss():  # a new function each time: JAX caches a function's trace, whatever the mode
+        def f(fov):
+            cam = dataclasses.replace(scene.camera, fov_y=fov)
+            return dr.render(dataclasses.replace(scene, camera=cam)).rgb.sum()
+        return f
+
+    with dr.traced_checks("raise"):
+        assert _has_callback(jax.make_jaxpr(loss())(40.0))
+    with dr.traced_checks("nan"):
+        assert not _has_callback(jax.make_jaxpr(loss())(40.0))
 
 
 def test_nan_checks_keep_gradients_of_valid_values():
@@ -69,7 +105,7 @@ def _scene(size=16, camera=None):
 
 
 @pytest.mark.parametrize("mode", ["hard", "soft"])
-def test_render_and_capacity_programs_have_no_host_callbacks(mode):
+def test_render_and_capacity_programs_have_no_host_callbacks(mode, raising_checks):
     render_module = sys.modules["diffrast.render"]
     capacity_module = sys.modules["diffrast.capacity"]
     scene, settings = _scene(), dr.RenderSettings(mode=mode)

@@ -42,7 +42,9 @@ def _close(got, ref, name):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
-def test_sharded_renders_equal_one_device(mode, tmp_path):
+def test_sharded_renders_equal_one_device(mode, tmp_path, monkeypatch):
+    if mode == "hard":  # the library's raising checks under shard_map, jvp and grad; soft
+        monkeypatch.setenv("DIFFRAST_TRACED_CHECKS", "raise")  # runs the suite's "nan" mode
     r = _run_check(mode, tmp_path)
     assert int(r["devices"]) == 4
     assert int(r["jit_devices"]) == 4  # jit(vmap) on NamedSharding inputs: a sharded result
@@ -159,7 +161,7 @@ def test_plan_batch_capacity_is_the_largest_item_plan():
     assert dr.plan_batch_capacity(lambda x: _scene(x, 32), xs, settings=settings) == max(plans)
 
 
-def test_a_capacity_overflow_inside_sharded_map_raises():
+def test_a_capacity_overflow_inside_sharded_map_raises(raising_checks):
     settings = dr.RenderSettings(mode="hard", capacity=8, chunk=8)  # far too few slots
     render = lambda x: dr.render(_scene(x), settings).rgb  # noqa: E731
     with pytest.raises(Exception, match="more fragment slots than RenderSettings.capacity"):

@@ -373,7 +373,7 @@ def test_errors_name_the_argument():
             fn()
 
 
-def test_traced_projection_parameters_are_checked_at_run_time():
+def test_traced_projection_parameters_are_checked_at_run_time(raising_checks):
     f = jax.jit(lambda n: T.perspective(1.0, 1.0, n, 10.0))
     f(0.5).block_until_ready()
     with pytest.raises(Exception, match="near"):
