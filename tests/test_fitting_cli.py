@@ -323,7 +323,8 @@ def test_missing_target_and_camera_files(files, tmp_path, capsys):
 def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, tmp_path):
     # As a user would: `diffrast fit` in a subprocess, SIGINT once a few steps are done.
     # (Tolerances of 1e-30: adam converges in ~1800 steps, which a warm compilation cache
-    # can reach within the 15 s below.)
+    # can reach within the 8 s below: it steps after ~4 s; from a cold cache the signal may
+    # come while the step compiles, the case test_cli's Ctrl-C-during-compilation test has.)
     import os
     import signal
     import subprocess
@@ -343,7 +344,7 @@ def test_ctrl_c_during_a_fit_exits_130_with_one_line_and_the_best_values(files, 
         # way Ctrl-C must end it cleanly with the best values so far (y0 before any step).
         line = proc.stdout.readline()
         assert line.startswith("fitting"), line
-        time.sleep(15)
+        time.sleep(8)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
