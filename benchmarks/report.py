@@ -195,6 +195,17 @@ def _startup_section(st) -> list:
             return f"{own:.1f} / {r['wall_s']:.1f}" if own is not None else f"– / {r['wall_s']:.1f}"
         L.append(f"| {name}: `{d['command']}` | {cell(d['cold'])} | {cell(d['warm'])} | "
                  f"{d['cache_bytes'] / 1e6:.1f} MB |")
+    phases = [(k, r) for k, r in st.get("pose_fit", {}).items()
+              if k in ("cold", "warm") and "trace_s" in r]
+    if phases:
+        L += ["", "Where the pose fit's own time goes before its steps run (JAX's monitoring "
+              "events, summed over every program from `fit` on; compile includes loading "
+              "from the cache):", "",
+              "| run | own (s) | trace (s) | lower to MLIR (s) | XLA compile or load (s) | "
+              "of which cache reads (s) | programs |", "|---|---|---|---|---|---|---|"]
+        L += [f"| {k} | {r['reported_s']:.2f} | {r['trace_s']:.2f} | {r['lower_s']:.2f} | "
+              f"{r['backend_compile_s']:.2f} | {r['cache_retrieval_s']:.2f} | "
+              f"{r['programs']} |" for k, r in phases]
     return L
 
 

@@ -80,10 +80,33 @@ def startup_benchmarks(log=print) -> dict:
     return res
 
 
+_PHASES = {  # JAX's monitoring events -> the JSON line's keys (seconds, summed)
+    "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+    "/jax/core/compile/backend_compile_duration": "backend_compile_s",
+    "/jax/compilation_cache/cache_retrieval_time_sec": "cache_retrieval_s",
+}
+
+
 def _pose_fit_once() -> None:
     """One pose fit as in `benchmarks.fits` (the `--fit` case), in this process, with the
-    persistent cache on; prints one JSON line."""
+    persistent cache on; prints one JSON line: its time, result, and where the fit's time
+    went before any step ran: seconds of tracing, lowering to MLIR and XLA compilation (which
+    includes loading from the persistent cache: `cache_retrieval_s`), and the number of
+    programs compiled or loaded (`programs`), all counted from `fit` on (not the set-up)."""
     t0 = time.perf_counter()
+    import jax
+
+    phases = dict.fromkeys(_PHASES.values(), 0.0)
+    phases["programs"] = 0
+    recording = []
+
+    def listener(event: str, duration: float, **kwargs) -> None:
+        if recording and event in _PHASES:
+            phases[_PHASES[event]] += duration
+            phases["programs"] += event.endswith("backend_compile_duration")
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
     import diffrast as dr
 
     dr.enable_compile_cache()
@@ -91,8 +114,9 @@ def _pose_fit_once() -> None:
 
     problem = pose_problem(128)
     t1 = time.perf_counter()
+    recording.append(True)
     result, deg, dist = run_pose_fit(problem)
-    print(json.dumps({"reported_s": time.perf_counter() - t1,
+    print(json.dumps({"reported_s": time.perf_counter() - t1, **phases,
                       "process_s": time.perf_counter() - t0, "steps": int(result.steps),
                       "stopped": result.stopped, "rotation_error_deg": deg,
                       "translation_error": dist,

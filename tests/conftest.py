@@ -31,7 +31,8 @@ the persistent cache can store them too: in the default mode, `"raise"`, each ho
 `eqx.error_if` host callback, which XLA cannot serialise, so every run of the suite compiled
 them again (167 such programs, among them the largest gradient checks). A failed check then
 makes the outputs NaN, which fails any comparison; the tests of the exceptions themselves run
-with the `raising_checks` fixture (the library's default), and the suite passes with `DIFFRAST_TRACED_CHECKS=raise` too.
+with the `raising_checks` fixture (the library's default). `DIFFRAST_TRACED_CHECKS=raise`
+runs every test in the library's default mode, as the suite did before.
 
 Memory maps: XLA:CPU maps a few memory regions per compiled program and Linux allows a process
 `vm.max_map_count` (65,530 by default) of them; a test worker that has compiled thousands of

@@ -15,7 +15,10 @@ is dominated by a handful of compilations.
   `jax.jit(jax.shard_map(jax.vmap(f)))` with its default `check_vma=True` (and a `jvp`
   along (1, 1) the same way, against the gradient's sum), (c) by
   `dr.sharded_map(f)` on the first 6 items (padded to 8), `jax.lax.map` inside each device
-  in hard mode and `jax.vmap` in soft mode.
+  in hard mode and `jax.vmap` in soft mode. The reference and (a) are traced with
+  `traced_checks("nan")`, so the persistent cache can store them; (b) and (c) with the
+  environment's mode (`DIFFRAST_TRACED_CHECKS`: the test runs `hard` with the raising checks
+  of `diffrast.checks._check_manual`, `soft` with the suite's `nan`).
 - `fit`: a multi-start fit (`fitting.fit_objective(starts=5)`, LM, hard mode, the light's
   position free, 2 + 1 steps) on a 1-device mesh (`ref_*`, `jax.set_mesh`) and on all.
 """
@@ -72,7 +75,8 @@ def renders(mode: str, out: str) -> None:
 
     f = jax.value_and_grad(loss, has_aux=True)
     one = jax.jit(f)
-    ref = [one(x) for x in xs]  # one device, one item after another
+    with dr.traced_checks("nan"):  # cacheable; the shard_map programs below keep the
+        ref = [one(x) for x in xs]  # environment's mode (the test runs hard with "raise")
     ref = jax.tree.map(lambda *a: np.stack(a), *ref)
     result = {}
 
@@ -84,7 +88,8 @@ def renders(mode: str, out: str) -> None:
     keep("ref", ref)
     mesh = dr.batch_mesh()
     placed = dr.shard_batch(xs, mesh)
-    a = jax.jit(jax.vmap(f))(placed)
+    with dr.traced_checks("nan"):
+        a = jax.jit(jax.vmap(f))(placed)
     result["jit_devices"] = np.asarray(len(a[1].sharding.device_set))
     keep("jit", a)
     spec = P("batch")

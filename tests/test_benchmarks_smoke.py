@@ -223,3 +223,21 @@ def test_compile_cost_measures_one_case_and_refuses_bad_cases(tmp_path, capsys):
             compile_cost.main(["--cases", bad, "-o", str(tmp_path)])
         assert exit_.value.code == 2
         assert "argument --cases" in capsys.readouterr().err
+
+
+def test_startup_section_lists_commands_and_the_pose_fits_phases():
+    from benchmarks import report
+
+    run = {"wall_s": 6.2, "returncode": 0, "reported_s": 4.26, "trace_s": 1.9, "lower_s": 0.76,
+           "backend_compile_s": 1.03, "cache_retrieval_s": 0.99, "programs": 85}
+    st = {"demo": {"command": "demo --out x", "cold": {"wall_s": 14.0, "returncode": 0,
+                                                       "reported_s": 12.1},
+                   "warm": {"wall_s": 5.0, "returncode": 1}, "cache_bytes": 2e6},
+          "pose_fit": {"command": "-m benchmarks.startup pose", "cold": dict(run),
+                       "warm": dict(run, reported_s=4.0), "cache_bytes": 3e7}}
+    text = "\n".join(report._startup_section(st))
+    assert "| demo: `demo --out x` | 12.1 / 14.0 | failed | 2.0 MB |" in text
+    assert "| warm | 4.00 | 1.90 | 0.76 | 1.03 | 0.99 | 85 |" in text
+    assert "| cold | 4.26 |" in text
+    del st["pose_fit"]["warm"]["trace_s"], st["pose_fit"]["cold"]["trace_s"]  # older JSON
+    assert "trace (s)" not in "\n".join(report._startup_section(st))
