@@ -241,3 +241,49 @@ def test_startup_section_lists_commands_and_the_pose_fits_phases():
     assert "| cold | 4.26 |" in text
     del st["pose_fit"]["warm"]["trace_s"], st["pose_fit"]["cold"]["trace_s"]  # older JSON
     assert "trace (s)" not in "\n".join(report._startup_section(st))
+
+
+SUITE_COMPILES_TESTS = '''
+import jax, jax.numpy as jnp, numpy as np
+
+jax.config.update("jax_compilation_cache_dir", {cache!r})
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def test_stored():
+    jax.block_until_ready(jax.jit(lambda x: jnp.sin(x) * 2)(jnp.ones(3)))
+
+
+def test_refused():
+    def f(x):
+        return jax.pure_callback(np.cos, jax.ShapeDtypeStruct((3,), x.dtype), x) + 1
+    jax.block_until_ready(jax.jit(f)(jnp.ones(3)))
+'''
+
+
+def test_suite_compiles_plugin_counts_compiles_and_refused_programs(tmp_path):
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    from benchmarks import suite_compiles
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    (tmp_path / "test_tiny.py").write_text(
+        SUITE_COMPILES_TESTS.format(cache=str(tmp_path / "cache")))
+    env = dict(os.environ, PYTHONPATH=str(root), DIFFRAST_SUITE_COMPILES_DIR=str(tmp_path))
+    env.pop("PYTEST_XDIST_WORKER", None)
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           "-p", "benchmarks.suite_compiles", "test_tiny.py"], cwd=tmp_path,
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    rec = json.loads((tmp_path / "suite-compiles-main.json").read_text())
+    assert rec["test_tiny.py::test_stored"]["programs"] >= 1
+    assert rec["test_tiny.py::test_stored"]["refused"] == 0
+    assert rec["test_tiny.py::test_refused"]["refused"] == 1
+    text = suite_compiles.summary(tmp_path)
+    assert "2 tests:" in text and "| test_tiny.py | " in text
+    with pytest.raises(FileNotFoundError, match="no suite-compiles"):
+        suite_compiles.summary(tmp_path / "empty")

@@ -1,0 +1,104 @@
+"""Where the test suite compiles: XLA compile time per test, and the programs the persistent
+compilation cache refused to store.
+
+As a pytest plugin it records, in every test process (each xdist worker), the seconds of
+`jax.monitoring`'s `backend_compile_duration` events (a compilation, or a load from the
+persistent cache) and the count of JAX's "Not writing persistent cache entry" log records
+(a program XLA cannot serialise, such as one with a host callback: it is compiled again in
+every run) for each test, and writes them to `OUT/suite-compiles-<worker>.json` at the end:
+
+    python -m pytest -q -p benchmarks.suite_compiles        # OUT: .pytest_cache/
+    python -m benchmarks.suite_compiles [OUT]              # the summary table
+
+`DIFFRAST_SUITE_COMPILES_DIR` sets `OUT`. Subprocesses that tests start are not counted.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import os
+import pathlib
+import sys
+
+ENV = "DIFFRAST_SUITE_COMPILES_DIR"
+EVENT = "/jax/core/compile/backend_compile_duration"
+REFUSED = "Not writing persistent cache entry"
+
+_current = {"test": "(collection)"}
+_records: dict = collections.defaultdict(lambda: {"compile_s": 0.0, "programs": 0,
+                                                  "refused": 0})
+
+
+def _out_dir() -> pathlib.Path:
+    return pathlib.Path(os.environ.get(ENV, ".pytest_cache"))
+
+
+def _on_duration(event: str, duration: float, **kwargs) -> None:
+    if event == EVENT:
+        rec = _records[_current["test"]]
+        rec["compile_s"] += duration
+        rec["programs"] += 1
+
+
+class _RefusedHandler(logging.Handler):
+    def emit(self, record: logging.LogRecord) -> None:
+        if REFUSED in record.getMessage():
+            _records[_current["test"]]["refused"] += 1
+
+
+def pytest_configure(config) -> None:
+    import jax
+
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+    logger = logging.getLogger("jax._src.compiler")
+    logger.addHandler(_RefusedHandler(level=logging.DEBUG))
+    logger.setLevel(logging.DEBUG)  # JAX logs the refusal at DEBUG
+
+
+def pytest_runtest_setup(item) -> None:
+    _current["test"] = item.nodeid
+
+
+def pytest_sessionfinish(session) -> None:
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    if worker == "main" and not _records:  # the xdist controller runs no test
+        return
+    out = _out_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"suite-compiles-{worker}.json").write_text(json.dumps(dict(_records), indent=1))
+
+
+def summary(out: pathlib.Path, top: int = 15) -> str:
+    """The merged records of `out` as text: totals, modules and tests by compile time."""
+    records = {}
+    for path in sorted(out.glob("suite-compiles-*.json")):
+        records.update(json.loads(path.read_text()))
+    if not records:
+        raise FileNotFoundError(f"no suite-compiles-*.json in {out}: run the suite with "
+                                f"`python -m pytest -p benchmarks.suite_compiles` first")
+    by_module = collections.defaultdict(lambda: [0.0, 0, 0])
+    for test, r in records.items():
+        m = by_module[test.split("::")[0]]
+        m[0] += r["compile_s"]
+        m[1] += r["programs"]
+        m[2] += r["refused"]
+    total = [sum(m[i] for m in by_module.values()) for i in range(3)]
+    lines = [f"{len(records)} tests: {total[0]:.1f} s of XLA compile or cache load, "
+             f"{total[1]} programs, {total[2]} refused by the persistent cache", "",
+             "| module | compile s | programs | refused |", "|---|---|---|---|"]
+    lines += [f"| {name} | {m[0]:.1f} | {m[1]} | {m[2]} |" for name, m in
+              sorted(by_module.items(), key=lambda kv: -kv[1][0])[:top]]
+    lines += ["", "| test | compile s | programs | refused |", "|---|---|---|---|"]
+    lines += [f"| {name} | {r['compile_s']:.1f} | {r['programs']} | {r['refused']} |"
+              for name, r in sorted(records.items(), key=lambda kv: -kv[1]["compile_s"])[:top]]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    try:
+        print(summary(pathlib.Path(sys.argv[1]) if len(sys.argv) > 1 else _out_dir()))
+    except FileNotFoundError as exc:
+        print(f"suite_compiles: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
