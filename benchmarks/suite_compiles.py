@@ -85,7 +85,8 @@ def summary(out: pathlib.Path, top: int = 15) -> str:
         m[1] += r["programs"]
         m[2] += r["refused"]
     total = [sum(m[i] for m in by_module.values()) for i in range(3)]
-    lines = [f"{len(records)} tests: {total[0]:.1f} s of XLA compile or cache load, "
+    lines = [f"{len(records)} tests compiled or loaded programs: {total[0]:.1f} s of XLA "
+             f"compile or cache load, "
              f"{total[1]} programs, {total[2]} refused by the persistent cache", "",
              "| module | compile s | programs | refused |", "|---|---|---|---|"]
     lines += [f"| {name} | {m[0]:.1f} | {m[1]} | {m[2]} |" for name, m in

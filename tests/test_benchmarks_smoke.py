@@ -284,6 +284,6 @@ def test_suite_compiles_plugin_counts_compiles_and_refused_programs(tmp_path):
     assert rec["test_tiny.py::test_stored"]["refused"] == 0
     assert rec["test_tiny.py::test_refused"]["refused"] == 1
     text = suite_compiles.summary(tmp_path)
-    assert "2 tests:" in text and "| test_tiny.py | " in text
+    assert "2 tests compiled or loaded programs:" in text and "| test_tiny.py | " in text
     with pytest.raises(FileNotFoundError, match="no suite-compiles"):
         suite_compiles.summary(tmp_path / "empty")
