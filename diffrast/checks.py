@@ -28,8 +28,8 @@ Outside any `traced_checks` block the mode is `$DIFFRAST_TRACED_CHECKS` (`raise`
 unset or empty: `raise`), read when a check is traced. Setting it to `nan` makes a user's own
 jitted programs around `render` storable in the persistent compilation cache, so a new
 process loads them instead of compiling again; a failed check then shows as NaN outputs
-instead of an exception (the test suite runs so, and its tests of the exceptions ask for
-`traced_checks("raise")`).
+instead of an exception (the test suite runs so; its tests of the exceptions set the
+variable back to `raise`).
 """
 
 from __future__ import annotations

@@ -42,9 +42,9 @@ def _close(got, ref, name):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
-def test_sharded_renders_equal_one_device(mode, tmp_path, monkeypatch):
+def test_sharded_renders_equal_one_device(mode, tmp_path, request):
     if mode == "hard":  # the library's raising checks under shard_map, jvp and grad; soft
-        monkeypatch.setenv("DIFFRAST_TRACED_CHECKS", "raise")  # runs the suite's "nan" mode
+        request.getfixturevalue("raising_checks")  # runs the suite's "nan" mode
     r = _run_check(mode, tmp_path)
     assert int(r["devices"]) == 4
     assert int(r["jit_devices"]) == 4  # jit(vmap) on NamedSharding inputs: a sharded result
