@@ -1,11 +1,13 @@
 """Where the test suite compiles: XLA compile time per test, and the programs the persistent
 compilation cache refused to store.
 
-As a pytest plugin it records, in every test process (each xdist worker), the seconds of
-`jax.monitoring`'s `backend_compile_duration` events (a compilation, or a load from the
-persistent cache) and the count of JAX's "Not writing persistent cache entry" log records
-(a program XLA cannot serialise, such as one with a host callback: it is compiled again in
-every run) for each test, and writes them to `OUT/suite-compiles-<worker>.json` at the end:
+As a pytest plugin it records, in every test process (each xdist worker), for each test:
+the seconds of `jax.monitoring`'s `backend_compile_duration` events (a compilation, or a load
+from the persistent cache), the programs the persistent cache refused because they hold host
+callbacks (`refused`: XLA cannot serialise them, so every run compiles them again) and those
+it did not store because they compiled faster than `jax_persistent_cache_min_compile_time_secs`
+(`fast`), both from JAX's "Not writing persistent cache entry" log records; it writes them to
+`OUT/suite-compiles-<worker>.json` at the end:
 
     python -m pytest -q -p benchmarks.suite_compiles        # OUT: .pytest_cache/
     python -m benchmarks.suite_compiles [OUT]              # the summary table
@@ -24,11 +26,11 @@ import sys
 
 ENV = "DIFFRAST_SUITE_COMPILES_DIR"
 EVENT = "/jax/core/compile/backend_compile_duration"
-REFUSED = "Not writing persistent cache entry"
+NOT_WRITTEN = "Not writing persistent cache entry"
 
 _current = {"test": "(collection)"}
 _records: dict = collections.defaultdict(lambda: {"compile_s": 0.0, "programs": 0,
-                                                  "refused": 0})
+                                                  "refused": 0, "fast": 0})
 
 
 def _out_dir() -> pathlib.Path:
@@ -44,8 +46,13 @@ def _on_duration(event: str, duration: float, **kwargs) -> None:
 
 class _RefusedHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
-        if REFUSED in record.getMessage():
-            _records[_current["test"]]["refused"] += 1
+        message = record.getMessage()
+        if NOT_WRITTEN in message:
+            rec = _records[_current["test"]]
+            if "host callbacks" in message:
+                rec["refused"] += 1
+            elif "seconds to compile" in message:
+                rec["fast"] += 1
 
 
 def pytest_configure(config) -> None:
@@ -78,21 +85,29 @@ def summary(out: pathlib.Path, top: int = 15) -> str:
     if not records:
         raise FileNotFoundError(f"no suite-compiles-*.json in {out}: run the suite with "
                                 f"`python -m pytest -p benchmarks.suite_compiles` first")
-    by_module = collections.defaultdict(lambda: [0.0, 0, 0])
+    keys = ("compile_s", "programs", "refused", "fast")
+    by_module = collections.defaultdict(lambda: dict.fromkeys(keys, 0))
     for test, r in records.items():
         m = by_module[test.split("::")[0]]
-        m[0] += r["compile_s"]
-        m[1] += r["programs"]
-        m[2] += r["refused"]
-    total = [sum(m[i] for m in by_module.values()) for i in range(3)]
-    lines = [f"{len(records)} tests compiled or loaded programs: {total[0]:.1f} s of XLA "
-             f"compile or cache load, "
-             f"{total[1]} programs, {total[2]} refused by the persistent cache", "",
-             "| module | compile s | programs | refused |", "|---|---|---|---|"]
-    lines += [f"| {name} | {m[0]:.1f} | {m[1]} | {m[2]} |" for name, m in
-              sorted(by_module.items(), key=lambda kv: -kv[1][0])[:top]]
-    lines += ["", "| test | compile s | programs | refused |", "|---|---|---|---|"]
-    lines += [f"| {name} | {r['compile_s']:.1f} | {r['programs']} | {r['refused']} |"
+        for k in keys:
+            m[k] += r.get(k, 0)
+    total = {k: sum(m[k] for m in by_module.values()) for k in keys}
+    head = ["| compile s | programs | refused (callbacks) | not stored (fast) |",
+            "|---|---|---|---|---|"]
+
+    def row(name, r):
+        return (f"| {name} | {r['compile_s']:.1f} | {r['programs']} | {r['refused']} | "
+                f"{r.get('fast', 0)} |")
+
+    lines = [f"{len(records)} tests compiled or loaded programs: {total['compile_s']:.1f} s "
+             f"of XLA compile or cache load, {total['programs']} programs; "
+             f"{total['refused']} refused by the persistent cache for host callbacks, "
+             f"{total['fast']} not stored as faster to compile than the threshold", "",
+             "| module " + head[0], head[1]]
+    lines += [row(name, m) for name, m in
+              sorted(by_module.items(), key=lambda kv: -kv[1]["compile_s"])[:top]]
+    lines += ["", "| test " + head[0], head[1]]
+    lines += [row(name, r)
               for name, r in sorted(records.items(), key=lambda kv: -kv[1]["compile_s"])[:top]]
     return "\n".join(lines)
 

@@ -15,7 +15,10 @@ process with the same JAX version, flags and device:
   concurrent processes can share it).
 
 Only programs without host callbacks can be stored (XLA cannot serialise them): diffrast's
-own compiled programs check traced values with NaN outputs instead (`diffrast.checks`).
+own compiled programs check traced values with NaN outputs instead (`diffrast.checks`). A
+program of your own that calls `render` under `jax.jit` holds the default raising checks
+(`eqx.error_if`, a callback) and is compiled again in every process, unless it is traced
+with `DIFFRAST_TRACED_CHECKS=nan` or inside `with diffrast.traced_checks("nan"):`.
 Library users opt in by calling `enable_compile_cache()` themselves; importing diffrast
 changes no JAX setting.
 """

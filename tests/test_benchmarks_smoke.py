@@ -247,7 +247,7 @@ SUITE_COMPILES_TESTS = '''
 import jax, jax.numpy as jnp, numpy as np
 
 jax.config.update("jax_compilation_cache_dir", {cache!r})
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", {min_time})
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
@@ -271,19 +271,27 @@ def test_suite_compiles_plugin_counts_compiles_and_refused_programs(tmp_path):
     from benchmarks import suite_compiles
 
     root = pathlib.Path(__file__).resolve().parents[1]
-    (tmp_path / "test_tiny.py").write_text(
-        SUITE_COMPILES_TESTS.format(cache=str(tmp_path / "cache")))
-    env = dict(os.environ, PYTHONPATH=str(root), DIFFRAST_SUITE_COMPILES_DIR=str(tmp_path))
-    env.pop("PYTEST_XDIST_WORKER", None)
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                           "-p", "benchmarks.suite_compiles", "test_tiny.py"], cwd=tmp_path,
-                          env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    rec = json.loads((tmp_path / "suite-compiles-main.json").read_text())
-    assert rec["test_tiny.py::test_stored"]["programs"] >= 1
-    assert rec["test_tiny.py::test_stored"]["refused"] == 0
-    assert rec["test_tiny.py::test_refused"]["refused"] == 1
-    text = suite_compiles.summary(tmp_path)
+    def run(folder, min_time):
+        folder.mkdir()
+        (folder / "test_tiny.py").write_text(SUITE_COMPILES_TESTS.format(
+            cache=str(folder / "cache"), min_time=min_time))
+        env = dict(os.environ, PYTHONPATH=str(root), DIFFRAST_SUITE_COMPILES_DIR=str(folder))
+        env.pop("PYTEST_XDIST_WORKER", None)
+        proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                               "-p", "benchmarks.suite_compiles", "test_tiny.py"], cwd=folder,
+                              env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        return json.loads((folder / "suite-compiles-main.json").read_text())
+
+    rec = run(tmp_path / "all", 0)  # every program may be stored
+    stored, refused = rec["test_tiny.py::test_stored"], rec["test_tiny.py::test_refused"]
+    assert stored["programs"] >= 1 and stored["refused"] == stored["fast"] == 0
+    assert refused["refused"] == 1 and refused["fast"] == 0
+    text = suite_compiles.summary(tmp_path / "all")
     assert "2 tests compiled or loaded programs:" in text and "| test_tiny.py | " in text
+    assert "1 refused by the persistent cache for host callbacks, 0 not stored" in text
+    rec = run(tmp_path / "slow-only", 1e6)  # no program compiles that slowly
+    assert rec["test_tiny.py::test_stored"]["fast"] >= 1
+    assert rec["test_tiny.py::test_stored"]["refused"] == 0
     with pytest.raises(FileNotFoundError, match="no suite-compiles"):
         suite_compiles.summary(tmp_path / "empty")
