@@ -29,7 +29,8 @@ Run-time checks: the tests' own jitted programs around `render` are traced with
 `DIFFRAST_TRACED_CHECKS=nan` (unless the environment sets it; every subprocess inherits it), so
 the persistent cache can store them too: in the default mode, `"raise"`, each holds an
 `eqx.error_if` host callback, which XLA cannot serialise, so every run of the suite compiled
-them again (167 such programs, among them the largest gradient checks). A failed check then
+them again (39 in-process programs at ebe7760, the largest gradient checks of test_render and
+test_parts among them, and the sharding subprocess checks'). A failed check then
 makes the outputs NaN, which fails any comparison; the tests of the exceptions themselves run
 with the `raising_checks` fixture (the library's default). `DIFFRAST_TRACED_CHECKS=raise`
 runs every test in the library's default mode, as the suite did before.
