@@ -21,25 +21,6 @@ FIT_POSE_DEGREES = 20.0
 FIT_POSE_SHIFT = (0.13, -0.09, 0.09)
 FIT_SOFT = (3e-4, 1e-3)  # σ, γ of examples/fit_pose.py
 
-_COMPILES: list | None = None  # (function name, seconds) of XLA compilations while recording
-
-
-def _on_duration(event: str, duration: float, **kwargs) -> None:
-    if _COMPILES is not None and event == "/jax/core/compile/backend_compile_duration":
-        _COMPILES.append((kwargs.get("fun_name", "?"), duration))
-
-
-def _record_compiles():
-    """Start recording XLA compile times (a listener registered once per process)."""
-    global _COMPILES
-    import jax
-
-    if not getattr(_record_compiles, "registered", False):
-        jax.monitoring.register_event_duration_secs_listener(_on_duration)
-        _record_compiles.registered = True
-    _COMPILES = []
-    return _COMPILES
-
 
 def _compile_summary(records: list) -> dict:
     """Total XLA compile seconds, the solver step's (`_step`) and the largest program's."""
@@ -157,6 +138,8 @@ def _fit_with_package(ft, size: int, steps: int, log) -> dict:
     from diffrast import scene_file as sf
     from fitting.app.scenes import scene_from_spec
 
+    from .harness import COMPILE_EVENT, jax_events
+
     res = {}
 
     def run_fit(scene, targets, free, settings, **kw):
@@ -172,10 +155,10 @@ def _fit_with_package(ft, size: int, steps: int, log) -> dict:
         problem = pose_problem(size)
         setup_s = time.perf_counter() - t_start
         t_fit = time.perf_counter()
-        records = _record_compiles()
-        result, deg, dist = run_pose_fit(problem, steps)
+        with jax_events() as events:
+            result, deg, dist = run_pose_fit(problem, steps)
         fit_s = time.perf_counter() - t_fit
-        compiles = _compile_summary(records)
+        compiles = _compile_summary([(n, d) for e, n, d in events if e == COMPILE_EVENT])
         wall = time.perf_counter() - t_start
         traces1 = ft.trace_count()
         t_warm = time.perf_counter()

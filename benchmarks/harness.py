@@ -9,6 +9,7 @@ above the RSS before the warm-up.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import resource
 import statistics
@@ -17,20 +18,48 @@ import time
 import jax
 import numpy as np
 
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # a compilation or a cache load
 _COMPILES = [0]
+_CALLBACKS: list = []
 _LISTENING = [False]
 
 
-def _on_event(event, duration, **_):
-    if event == "/jax/core/compile/backend_compile_duration":
+def _on_event(event, duration, **kwargs):
+    if event == COMPILE_EVENT:
         _COMPILES[0] += 1
+    for callback in _CALLBACKS:
+        callback(event, duration, **kwargs)
+
+
+def listen(callback=None) -> None:
+    """Register this module's one `jax.monitoring` duration listener (once per process) and,
+    if given, `callback(event, duration, **kwargs)` to receive every duration event too."""
+    if not _LISTENING[0]:
+        jax.monitoring.register_event_duration_secs_listener(_on_event)
+        _LISTENING[0] = True
+    if callback is not None:
+        _CALLBACKS.append(callback)
+
+
+@contextlib.contextmanager
+def jax_events():
+    """Within the block, the list it yields collects `(event, fun_name, seconds)` of JAX's
+    duration events (`jax.monitoring`: tracing, lowering, compilation, cache reads)."""
+    records: list = []
+
+    def record(event, duration, **kwargs):
+        records.append((event, kwargs.get("fun_name", "?"), duration))
+
+    listen(record)
+    try:
+        yield records
+    finally:
+        _CALLBACKS.remove(record)
 
 
 def backend_compiles() -> int:
     """XLA backend compilations so far in this process (via jax.monitoring)."""
-    if not _LISTENING[0]:
-        jax.monitoring.register_event_duration_secs_listener(_on_event)
-        _LISTENING[0] = True
+    listen()
     return _COMPILES[0]
 
 

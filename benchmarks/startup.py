@@ -95,27 +95,18 @@ def _pose_fit_once() -> None:
     includes loading from the persistent cache: `cache_retrieval_s`), and the number of
     programs compiled or loaded (`programs`), all counted from `fit` on (not the set-up)."""
     t0 = time.perf_counter()
-    import jax
-
-    phases = dict.fromkeys(_PHASES.values(), 0.0)
-    phases["programs"] = 0
-    recording = []
-
-    def listener(event: str, duration: float, **kwargs) -> None:
-        if recording and event in _PHASES:
-            phases[_PHASES[event]] += duration
-            phases["programs"] += event.endswith("backend_compile_duration")
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
     import diffrast as dr
 
     dr.enable_compile_cache()
     from .fits import pose_problem, run_pose_fit
+    from .harness import COMPILE_EVENT, jax_events
 
     problem = pose_problem(128)
     t1 = time.perf_counter()
-    recording.append(True)
-    result, deg, dist = run_pose_fit(problem)
+    with jax_events() as events:
+        result, deg, dist = run_pose_fit(problem)
+    phases = {key: sum(d for e, _, d in events if e == event) for event, key in _PHASES.items()}
+    phases["programs"] = sum(e == COMPILE_EVENT for e, _, _ in events)
     print(json.dumps({"reported_s": time.perf_counter() - t1, **phases,
                       "process_s": time.perf_counter() - t0, "steps": int(result.steps),
                       "stopped": result.stopped, "rotation_error_deg": deg,

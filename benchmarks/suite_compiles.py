@@ -24,8 +24,9 @@ import os
 import pathlib
 import sys
 
+from .harness import COMPILE_EVENT, listen
+
 ENV = "DIFFRAST_SUITE_COMPILES_DIR"
-EVENT = "/jax/core/compile/backend_compile_duration"
 NOT_WRITTEN = "Not writing persistent cache entry"
 
 _current = {"test": "(collection)"}
@@ -38,7 +39,7 @@ def _out_dir() -> pathlib.Path:
 
 
 def _on_duration(event: str, duration: float, **kwargs) -> None:
-    if event == EVENT:
+    if event == COMPILE_EVENT:
         rec = _records[_current["test"]]
         rec["compile_s"] += duration
         rec["programs"] += 1
@@ -56,9 +57,7 @@ class _RefusedHandler(logging.Handler):
 
 
 def pytest_configure(config) -> None:
-    import jax
-
-    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+    listen(_on_duration)
     logger = logging.getLogger("jax._src.compiler")
     logger.addHandler(_RefusedHandler(level=logging.DEBUG))
     logger.setLevel(logging.DEBUG)  # JAX logs the refusal at DEBUG
