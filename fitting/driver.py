@@ -18,7 +18,8 @@ used here; the loop keeps the best `(y, loss)` seen.
 
 Stopping: the solver's own Cauchy test (`terminate`), `max_steps`, `patience` steps without
 a relative improvement of `min_improvement` (improvements below 1e-10 of the first loss are
-rounding noise and do not count), or a fragment overflow (`stopped = "overflow"`,
+rounding noise and do not count, so a loss at or below that floor stops at once: no later
+step could count as an improvement), or a fragment overflow (`stopped = "overflow"`,
 the caller re-plans the capacity and continues). A fit never reports a failure as a success:
 a non-finite loss stops it (`"nan"`), so does a loss above `DIVERGED` times the first one
 (`"diverged"`), and Ctrl-C (SIGINT) during the loop finishes the step in flight and stops
@@ -263,7 +264,9 @@ def run(objective: Objective, solver, y0, *, max_steps: int = 50, patience: int 
             if loss <= loss_rtol * losses[0]:
                 stopped = "converged"
                 break
-            if steps - last_improved >= patience:
+            if steps - last_improved >= patience or best_loss <= 1e-10 * losses[0]:
+                # At or below the rounding floor no later improvement can count (each is
+                # smaller than the loss itself): the patience would only run out.
                 stopped = "plateau"
                 break
     finally:

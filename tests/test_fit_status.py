@@ -5,7 +5,8 @@ NaN in the target (`nan` at the first step: an error from `fit`, `stopped = "nan
 driver), Ctrl-C during the fit (`interrupted`, through the real SIGINT handler when
 the test runs in the main thread, and through the flag the handler sets otherwise). Each
 result keeps the best values seen and says that it did not converge; `converged` is True
-only for a fit that passed its convergence test.
+only for a fit that passed its convergence test. Driven to the rounding floor, a fit stops
+there as `plateau` without waiting out its patience.
 """
 
 import os
@@ -41,6 +42,20 @@ def test_a_converged_fit_says_so(problem):
     params, objective, _ = problem
     result = _fit(objective, params, loss_rtol=1e-12)
     assert result.converged and result.stopped in driver.SUCCESS
+
+
+def test_a_loss_at_the_rounding_floor_stops_without_waiting_out_the_patience(problem):
+    # Improvements below 1e-10 of the first loss do not count, so once the loss is below
+    # that floor the patience could only run out: the driver stops at the first such step.
+    params, objective, _ = problem
+    run = driver.run(objective, ft.make_solver("lm", rtol=1e-30, atol=1e-30),
+                     np.zeros(params.size), max_steps=40, patience=30, progress=False,
+                     frame_every=0)
+    floor = 1e-10 * run.losses[0]
+    assert run.stopped == "plateau" and run.stopped in driver.SUCCESS
+    assert run.steps == len(run.losses) < 30
+    assert run.losses[-1] <= floor and min(run.losses[:-1]) > floor
+    assert run.loss <= run.losses[-1]
 
 
 def test_too_few_steps_is_not_convergence(problem):

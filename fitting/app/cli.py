@@ -54,7 +54,8 @@ background, a hard render); a soft-rendered target must be faded the same way, h
 default.
 
 Stopping: at most `--steps`; the solver's Cauchy test with `--rtol`/`--atol` (`converged`);
-`--patience` steps without a relative improvement of `--min-improvement` (`plateau`).
+`--patience` steps without a relative improvement of `--min-improvement`, or a loss below
+1e-10 of the first, the rounding floor (`plateau`).
 Report images: `--display-exposure`/`--display-gamma` map `comparison.png` and
 `progress.gif` only (default 1/1 for 8-bit targets, `auto`/2.2 when a target is 16-bit,
 usually linear data; see `fitting.app.outputs`). Warnings (`diffrast: warning: …` on
