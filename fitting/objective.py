@@ -448,9 +448,18 @@ def lsq_fn(y: Float[ArrayLike, " n"], objective: Objective) -> tuple[Array, Aux]
 def _lsq_fn_jvp(primals, tangents):
     y, objective = primals
     ty, _ = tangents
-    (r, aux), J = jacobian_columns(lambda y: residual_fn(y, objective), y)
+    (r, aux), J = _value_and_jacobian(y, objective)
     t_r = jnp.zeros_like(r) if ty is None else J @ ty
     return (r, aux), (t_r, jax.tree_util.tree_map(lambda _: None, aux))
+
+
+@eqx.filter_jit
+def _value_and_jacobian(y, objective):
+    # A nested jit, so that JAX traces the Jacobian once per shape and objective structure:
+    # optimistix linearises `lsq_fn` twice (its `init`, for the state's structure, and its
+    # `step`), and the second linearisation reuses this trace (a warm 128² pose fit: 0.15–0.2
+    # s less tracing, `python -m benchmarks.startup pose`).
+    return jacobian_columns(lambda y: residual_fn(y, objective), y)
 
 
 def jacobian_columns(fn, y: Float[Array, " n"]):
