@@ -8,6 +8,8 @@ cannot be laid out (int32 slot indices) or would exceed the memory limit, before
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from typing import TYPE_CHECKING
 
@@ -119,7 +121,10 @@ def plan_capacity(scene: Scene, settings: RenderSettings, margin: float | int = 
     if is_traced((scene, settings)):
         raise ValueError("plan_capacity needs concrete inputs: call it outside jit/vmap/grad")
     check_camera(scene.camera)
-    needed = float(_fragments_needed(scene, settings))
+    # The count does not depend on the capacity, chunk or overflow policy: one program for
+    # every value of them (a fit plans twice, before and after choosing its capacity).
+    counting = dataclasses.replace(settings, capacity=None, chunk=1 << 16, on_overflow="flag")
+    needed = float(_fragments_needed(scene, counting))
     _check_slots(scene, settings, needed * margin)
     return _round_capacity(needed * margin)
 

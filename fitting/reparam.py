@@ -183,6 +183,19 @@ class Logit(_Elementwise):
         return jnp.ravel(jnp.log(value) - jnp.log1p(-value) - self.base_logit)
 
 
+@jax.jit
+def _split_scale(M):
+    """`(base, scale, nonzero)`: `M`'s rotation block divided by its column norms `scale`
+    (the first negated for a reflection, so that `base` is a rotation), and whether no
+    column is zero. One compiled program (not one per operation) when called eagerly."""
+    A = M[..., :3, :3]
+    scale = jnp.linalg.norm(A, axis=-2)
+    nonzero = jnp.all(scale > 0)
+    sign = jnp.where(jnp.linalg.det(A) < 0, -1.0, 1.0)
+    scale = scale.at[..., 0].multiply(sign)
+    return M.at[..., :3, :3].set(A / scale[..., None, :]), scale, nonzero
+
+
 class Rigid(eqx.Module):
     """`value = P0 · exp(δ) · S`: a 4x4 model (or camera) matrix `M0 = P0 · S` whose rigid
     part `P0` (rotation and translation) is updated on SE(3) by a right perturbation (δ in
@@ -209,15 +222,10 @@ class Rigid(eqx.Module):
         if M.shape[-2:] != (4, 4) or M.ndim not in (2, 3):
             raise ValueError(f"{name}: a rigid parameter needs a 4x4 matrix (or a stack "
                              f"[K, 4, 4] of them); got shape {M.shape}")
-        A = M[..., :3, :3]
-        scale = jnp.linalg.norm(A, axis=-2)
-        if not isinstance(scale, jax.core.Tracer) and not bool(jnp.all(scale > 0)):
+        self.base, self.scale, nonzero = _split_scale(M)
+        if not isinstance(nonzero, jax.core.Tracer) and not bool(nonzero):
             raise ValueError(f"{name}: the matrix has a zero column (scale 0); it cannot be "
                              f"fitted on SE(3)")
-        sign = jnp.where(jnp.linalg.det(A) < 0, -1.0, 1.0)
-        scale = scale.at[..., 0].multiply(sign)
-        self.base = M.at[..., :3, :3].set(A / scale[..., None, :])
-        self.scale = scale
         self.mode = mode
 
     @property
