@@ -454,12 +454,37 @@ def _lsq_fn_jvp(primals, tangents):
 
 
 @eqx.filter_jit
-def _value_and_jacobian(y, objective):
-    # A nested jit, so that JAX traces the Jacobian once per shape and objective structure:
-    # optimistix linearises `lsq_fn` twice (its `init`, for the state's structure, and its
-    # `step`), and the second linearisation reuses this trace (a warm 128² pose fit: 0.15–0.2
-    # s less tracing, `python -m benchmarks.startup pose`).
+def _jacobian_traced_once(y, objective):
+    # A nested jit: JAX traces the Jacobian once per shape and objective structure, and
+    # every later use (optimistix's step after its init, the next fit) reuses that trace.
     return jacobian_columns(lambda y: residual_fn(y, objective), y)
+
+
+@eqx.filter_custom_jvp
+def _value_and_jacobian(y: Float[ArrayLike, " n"], objective: Objective):
+    """`((r, aux), J)` of `residual_fn` at `y` (`jacobian_columns`), behind a `custom_jvp`
+    whose rule is the function's own JVP, so the derivative is unchanged.
+
+    Why the wrapper: JAX's partial evaluation binds a `custom_jvp` call whose inputs are all
+    known as it is, without walking its body, but it walks every other call. optimistix
+    linearises `lsq_fn` (in its `init` and its `step`), and `lsq_fn`'s rule calls this on
+    known values only, so the linearisation no longer partially evaluates the whole Jacobian
+    program (its scan over the columns: once to split it and once more to hoist its loop
+    invariants). A warm 128² pose fit: 0.7 s of tracing instead of 1.5 s, `python -m
+    benchmarks.startup pose`.
+    """
+    return _jacobian_traced_once(y, objective)
+
+
+@_value_and_jacobian.def_jvp
+def _value_and_jacobian_jvp(primals, tangents):
+    # The objective is held constant, as in `lsq_fn`'s rule.
+    y, objective = primals
+    ty, _ = tangents
+    ty = jnp.zeros_like(y) if ty is None else ty
+    out, t_out = jax.jvp(lambda y: _jacobian_traced_once(y, objective), (y,), (ty,))
+    return out, jax.tree_util.tree_map(lambda p, t: t if eqx.is_inexact_array(p) else None,
+                                       out, t_out)
 
 
 def jacobian_columns(fn, y: Float[Array, " n"]):

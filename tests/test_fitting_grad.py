@@ -11,7 +11,7 @@ from jax.test_util import check_grads
 
 import diffrast as dr
 import fitting as ft
-from helpers import params_for
+from helpers import light_problem, params_for
 from diffrast import scene_file as sf
 
 
@@ -64,3 +64,33 @@ def test_lsq_fn_has_the_same_linearisation(tiny):
     (r2, _), (t2, _) = jax.jvp(lambda y: ft.residual_fn(y, objective), (y,), (t,))
     np.testing.assert_allclose(r1, r2, atol=1e-12)
     np.testing.assert_allclose(t1, t2, rtol=1e-9, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def light():
+    params, objective = light_problem(8)
+    target = ft.render_views(objective, np.full(params.size, 0.1))[0][..., :3]
+    return objective.with_targets([target]), jnp.full(params.size, 0.05)
+
+
+def test_linearising_lsq_fn_binds_its_jacobian_whole(light):
+    # What keeps a fit's tracing short (fitting.objective._value_and_jacobian): optimistix's
+    # linearisation of lsq_fn binds the Jacobian's custom_jvp call as it is (its inputs are
+    # all known) instead of partially evaluating the program inside it.
+    objective, y = light
+    jaxpr = jax.make_jaxpr(lambda y: jax.linearize(
+        lambda y: ft.objective.lsq_fn(y, objective), y, has_aux=True)[0])(y)
+    assert [e.primitive.name for e in jaxpr.jaxpr.eqns] == ["custom_jvp_call"]
+
+
+@pytest.mark.slow
+def test_the_jacobian_wrapper_keeps_its_derivative(light):
+    # The wrapper's own rule (second derivatives of the residuals, for whoever differentiates
+    # the Jacobian) against central differences, forward and reverse.
+    objective, y = light
+
+    def jacobian(y):
+        return ft.objective._value_and_jacobian(y, objective)[1]
+
+    check_grads(jacobian, (y,), order=1, modes=("fwd", "rev"), atol=1e-5, rtol=1e-5,
+                eps=1e-6)
