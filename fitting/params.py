@@ -204,11 +204,6 @@ def _identity(tree):
     return tree
 
 
-@eqx.filter_jit
-def _compiled_values(params: Params, y):
-    return params._values(y)
-
-
 class Params(eqx.Module):
     """The free parameters over an initial scene (see the module docstring).
 
@@ -372,14 +367,8 @@ class Params(eqx.Module):
         return tuple(out)
 
     def values(self, y: Float[ArrayLike, " n"]) -> dict[str, Array]:
-        """`{label: user value}` at `y` (a pose: its 4x4 matrix). Called outside a trace,
-        it runs as one compiled program (not one small program per operation)."""
-        values = (self._values(y) if isinstance(y, jax.core.Tracer)
-                  else _compiled_values(self, jnp.asarray(y)))
-        return dict(zip(self.names, values))  # in `y` order (a jitted dict comes back sorted)
-
-    def _values(self, y) -> tuple:
-        return tuple(r(u) for r, u in zip(self.reparams, self.split(y)))
+        """`{label: user value}` at `y` (a pose: its 4x4 matrix)."""
+        return {n: r(u) for n, r, u in zip(self.names, self.reparams, self.split(y))}
 
     def inverse(self, values: Mapping[str, ArrayLike]) -> Float[Array, " n"]:
         """The `y` whose `values(y)` are `values` (labels missing from it stay at 0)."""

@@ -196,6 +196,11 @@ def _split_scale(M):
     return M.at[..., :3, :3].set(A / scale[..., None, :]), scale, nonzero
 
 
+@eqx.filter_jit
+def _apply_compiled(rigid, u):
+    return rigid._apply(u)
+
+
 class Rigid(eqx.Module):
     """`value = P0 · exp(δ) · S`: a 4x4 model (or camera) matrix `M0 = P0 · S` whose rigid
     part `P0` (rotation and translation) is updated on SE(3) by a right perturbation (δ in
@@ -252,11 +257,18 @@ class Rigid(eqx.Module):
         return u
 
     def __call__(self, u: Float[ArrayLike, " n"]) -> Float[Array, "4 4"] | Float[Array, "K 4 4"]:
+        u = jnp.asarray(u)
+        if isinstance(u, jax.core.Tracer):
+            return self._apply(u)
+        # Called eagerly (a fitted scene, a report): one compiled program, shared by every
+        # `Rigid` of this shape and mode, not one small program per operation.
+        return _apply_compiled(self, u)
+
+    def _apply(self, u):
         def one(base, scale, u):
             P = base @ lie.se3_exp(self._twist(u.astype(base.dtype)))
             return P.at[:3, :3].multiply(scale[None, :])
 
-        u = jnp.asarray(u)
         return self._each(one, u if self.count is None else u.reshape(self.count, -1))
 
     def _rigid(self, value) -> Float[Array, "4 4"] | Float[Array, "K 4 4"]:
