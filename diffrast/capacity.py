@@ -9,7 +9,6 @@ cannot be laid out (int32 slot indices) or would exceed the memory limit, before
 from __future__ import annotations
 
 import dataclasses
-
 import math
 from typing import TYPE_CHECKING
 

@@ -342,8 +342,8 @@ def fit_objective(objective: Objective, *, solver=None, steps: int = 50,
     `solver` is a solver object (see `as_solver`; default Levenberg–Marquardt).
     `patience`/`min_improvement` stop a stage early on a plateau (at once when the loss is
     below 1e-10 of the stage's first, the rounding floor: `fitting.driver`), `loss_rtol` once
-    the loss falls below that fraction of the stage's first loss. `callback(step, y, loss, aux)` runs
-    after every step (with `keep > 1`, every finalist's steps in turn). `starts`,
+    the loss falls below that fraction of the stage's first loss. `callback(step, y, loss,
+    aux)` runs after every step (with `keep > 1`, every finalist's steps in turn). `starts`,
     `start_steps`, `keep`, `keep_first`, `start_scale`, `spread`, `seed`: multi-start and its
     rounds (module docstring).
     With `uncertainty` (the default) the standard
