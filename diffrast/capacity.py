@@ -120,9 +120,9 @@ def plan_capacity(scene: Scene, settings: RenderSettings, margin: float | int = 
     if is_traced((scene, settings)):
         raise ValueError("plan_capacity needs concrete inputs: call it outside jit/vmap/grad")
     check_camera(scene.camera)
-    # The count does not depend on the capacity, chunk or overflow policy: one program for
-    # every value of them (a fit plans twice, before and after choosing its capacity).
-    counting = dataclasses.replace(settings, capacity=None, chunk=1 << 16, on_overflow="flag")
+    # The count does not depend on the capacity or the overflow policy: one program for every
+    # value of them (a fit plans twice, before and after choosing its capacity).
+    counting = dataclasses.replace(settings, capacity=None, on_overflow="flag")
     needed = float(_fragments_needed(scene, counting))
     _check_slots(scene, settings, needed * margin)
     return _round_capacity(needed * margin)

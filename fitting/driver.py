@@ -57,6 +57,7 @@ interruptible = dr.interrupt.deferred  # Ctrl-C between steps only (see diffrast
 
 SUCCESS = ("converged", "plateau")
 DIVERGED = 1e3
+ROUNDING_FLOOR = 1e-10  # improvements below this fraction of the first loss are rounding noise
 
 _OPTIONS: dict = {}
 _TAGS: frozenset = frozenset()
@@ -245,9 +246,8 @@ def run(objective: Objective, solver, y0, *, max_steps: int = 50, patience: int 
                 break
             first_aux = aux if first_aux is None else first_aux
             losses.append(loss)
+            floor = ROUNDING_FLOOR * losses[0]  # smaller improvements are not progress
             if loss < best_loss:
-                # Improvements below 1e-10 of the first loss are rounding noise, not progress.
-                floor = 1e-10 * losses[0]
                 if loss < best_loss * (1 - min_improvement) and best_loss - loss > floor:
                     last_improved = steps
                 best_y, best_loss, best_aux = np.asarray(y_in), loss, aux
@@ -264,7 +264,7 @@ def run(objective: Objective, solver, y0, *, max_steps: int = 50, patience: int 
             if loss <= loss_rtol * losses[0]:
                 stopped = "converged"
                 break
-            if steps - last_improved >= patience or best_loss <= 1e-10 * losses[0]:
+            if steps - last_improved >= patience or best_loss <= floor:
                 # At or below the rounding floor no later improvement can count (each is
                 # smaller than the loss itself): the patience would only run out.
                 stopped = "plateau"
