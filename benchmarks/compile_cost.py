@@ -8,10 +8,12 @@ A case `MODE:SIZE:SUBDIV[:f64]` is the program the tests and fits compile most: 
 `value_and_grad` of `sum(rgb²) + sum(alpha)` of a Phong render of `icosphere(SUBDIV)` (80 ·
 4^SUBDIV faces) at `SIZE`², three lights (ambient, point, directional), float32 (float64
 with `:f64`, as in the gradient tests). Every (case, flags) pair runs in a fresh process
-with `XLA_FLAGS` set to the flags and no persistent compilation cache, so each compile is
-cold. Reported per pair: the compile's wall and CPU seconds (CPU time of all the process's
-threads), the best of `--repeats` runs, and the optimised HLO module's instruction and
-fusion counts. Writes `compile_cost.json` and `compile_cost.md` (atomically) into `-o`.
+with `XLA_FLAGS` set to the flags, no persistent compilation cache (so each compile is
+cold) and `JAX_DISABLE_MOST_OPTIMIZATIONS` unset (the test suite sets it; it would override
+`--xla_backend_optimization_level`). Reported per pair: the compile's wall and CPU seconds
+(CPU time of all the process's threads), the best of `--repeats` runs, and the optimised
+HLO module's instruction and fusion counts. Writes `compile_cost.json` and `compile_cost.md`
+(atomically) into `-o`.
 
 The machine is shared and noisy: compare flags within one run, case by case.
 """
@@ -136,7 +138,8 @@ def main(argv=None) -> int:
     for case, text in zip(cases, texts, strict=True):
         for flags in flag_sets:
             env = {k: v for k, v in os.environ.items()
-                   if k not in ("JAX_COMPILATION_CACHE_DIR", "DIFFRAST_CACHE_DIR")}
+                   if k not in ("JAX_COMPILATION_CACHE_DIR", "DIFFRAST_CACHE_DIR",
+                                "JAX_DISABLE_MOST_OPTIMIZATIONS")}
             env.update(XLA_FLAGS=flags, JAX_PLATFORMS=env.get("JAX_PLATFORMS", "cpu"),
                        DIFFRAST_NO_COMPILE_CACHE="1")
             proc = subprocess.run([sys.executable, "-m", "benchmarks.compile_cost", "--child",

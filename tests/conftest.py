@@ -7,15 +7,21 @@ Compiled programs are shared through JAX's persistent compilation cache in
 it, and a second run of the suite loads instead of compiling; `DIFFRAST_NO_COMPILE_CACHE=1`
 turns it off).
 
-Compile time: on XLA:CPU the suite is almost all compilation. Unless `XLA_FLAGS` already says
+Compile time: on XLA:CPU the suite is almost all compilation, and most of a compile is
+LLVM optimising and emitting the fused kernels. So, unless the environment already says
 otherwise, the tests compile with XLA's classic fusion emitters
-(`--xla_cpu_use_fusion_emitters=false`; every subprocess inherits it): measured on this
-2-core machine, 35–45 % less compile CPU time per render program and 40 % less wall time for
-test_render + test_fitting_recovery + test_shading from a cold cache (329 → 199 s), at the
-price of 1.0–2.5× slower execution (`python -m benchmarks.compile_cost`,
-benchmarks/analysis.md), which the tests do not run often enough to matter. The library
-itself leaves the flag alone (its default, the new emitters, runs large renders faster);
-nothing checked depends on it.
+(`--xla_cpu_use_fusion_emitters=false` in `XLA_FLAGS`) and without LLVM's optimisations
+(`JAX_DISABLE_MOST_OPTIMIZATIONS=1`: `xla_backend_optimization_level` 0); every subprocess
+inherits both. Measured on this 2-core machine (`python -m benchmarks.compile_cost`,
+benchmarks/analysis.md): the classic emitters take 35–48 % less compile CPU time per render
+program, and level 0 takes 2.7–3.0× less again (1.8 s CPU instead of 4.9–5.5 s for a
+render's gradient, 16²–64²), while the programs run 1.8–3.5× slower. The whole suite from an
+empty cache: 10 min 40 s → 7 min 42 s; with a warm cache 3 min 50 s → 4 min 19 s (analysis,
+"eighth look"). Tests that run their programs long enough for the optimised code to pay for
+its compile (real-photo fits, long sweeps) are marked `optimized`: they and their
+subprocesses compile with LLVM's optimisations (`optimized_programs`). The library itself
+leaves both settings alone; nothing checked depends on them (the values differ in rounding
+only, which no test may depend on).
 
 The fast subset (`python -m pytest -q -m "not slow"`, README): the modules in `FAST_MODULES`,
 unit tests of the transforms, cameras, meshes, clipping, rotations, scene files, the bad-input
@@ -51,6 +57,11 @@ os.environ.setdefault("DIFFRAST_TRACED_CHECKS", "nan")  # see the module docstri
 FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAG).strip()
+# Read when jax is imported; True when the suite (not the environment) chose level 0.
+NO_LLVM_OPTIMISATIONS = ("xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", "")
+                         and "JAX_DISABLE_MOST_OPTIMIZATIONS" not in os.environ)
+if NO_LLVM_OPTIMISATIONS:
+    os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -105,6 +116,22 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.name not in FAST_MODULES:
             item.add_marker(slow)
+
+
+@pytest.fixture(autouse=True)
+def optimized_programs(request, monkeypatch):
+    """For a test marked `optimized`: its programs, and its subprocesses', are compiled with
+    LLVM's optimisations (the suite's default turns them off, module docstring)."""
+    if request.node.get_closest_marker("optimized") is None:
+        yield
+        return
+    monkeypatch.setenv("JAX_DISABLE_MOST_OPTIMIZATIONS", "0")
+    before = jax.config.values["jax_disable_most_optimizations"]
+    jax.config.update("jax_disable_most_optimizations", False)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)  # env: monkeypatch
 
 
 @pytest.fixture

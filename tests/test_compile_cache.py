@@ -212,3 +212,24 @@ def test_default_cache_dir_follows_the_environment(monkeypatch, tmp_path):
 
     expected = pathlib.Path(platformdirs.user_cache_dir("diffrast")) / "jax"
     assert dr.compile_cache.default_cache_dir() == expected
+
+
+def _suite_turns_optimisations_off() -> bool:
+    import conftest
+
+    return conftest.NO_LLVM_OPTIMISATIONS
+
+
+def test_the_suite_compiles_without_llvm_optimisations():
+    """tests/conftest.py: the suite's programs (and its subprocesses') compile at LLVM
+    level 0, unless the environment chose the level."""
+    if not _suite_turns_optimisations_off():
+        pytest.skip("the environment chose the optimisation level")
+    assert jax.config.values["jax_disable_most_optimizations"] is True
+    assert os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1"
+
+
+@pytest.mark.optimized
+def test_an_optimized_test_compiles_with_llvm_optimisations():
+    assert jax.config.values["jax_disable_most_optimizations"] is False
+    assert os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "0"  # for its subprocesses

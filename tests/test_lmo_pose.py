@@ -88,6 +88,7 @@ def test_perturbation_is_ten_degrees_and_ten_mm():
     assert abs(rot - 10.0) < 1e-9 and abs(trans - 10.0) < 1e-9
 
 
+@pytest.mark.optimized  # runs long: see tests/conftest.py
 @pytest.mark.slow
 @pytest.mark.skipif(not (lmo_pose.DATA / "test" / "000002" / "scene_gt.json").is_file(),
                     reason="../shared/datasets/lmo_scene2_subset absent")

@@ -145,6 +145,7 @@ def test_fit_lights_rejects_bad_arguments():
         ft.fit_lights(scene, ft.PhotoSet.create(saturated))
 
 
+@pytest.mark.optimized  # runs long: see tests/conftest.py
 @pytest.mark.slow
 @pytest.mark.skipif(not (DATA / "filenames.txt").is_file(), reason="../shared/datasets absent")
 def test_diligent_ball_lights_from_real_photos(tmp_path):

@@ -204,6 +204,7 @@ def _closed_mesh_counts(mesh, angle, axis, dtype, width=40, height=40):
     return front, back
 
 
+@pytest.mark.optimized  # runs long: see tests/conftest.py
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_closed_meshes_rotated_in_small_steps_enter_as_often_as_they_leave(dtype):
     meshes = {"icosphere": dr.icosphere(2), "torus": dr.torus(), "object": dr.default_object()}
