@@ -57,11 +57,10 @@ os.environ.setdefault("DIFFRAST_TRACED_CHECKS", "nan")  # see the module docstri
 FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAG).strip()
-# Read when jax is imported; True when the suite (not the environment) chose level 0.
-NO_LLVM_OPTIMISATIONS = ("xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", "")
-                         and "JAX_DISABLE_MOST_OPTIMIZATIONS" not in os.environ)
-if NO_LLVM_OPTIMISATIONS:
-    os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")  # read when jax is imported
+# Level 0 unless the environment chose (xdist workers inherit the controller's choice).
+NO_LLVM_OPTIMISATIONS = os.environ.get("JAX_DISABLE_MOST_OPTIMIZATIONS") == "1"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -222,11 +222,10 @@ def _suite_turns_optimisations_off() -> bool:
 
 def test_the_suite_compiles_without_llvm_optimisations():
     """tests/conftest.py: the suite's programs (and its subprocesses') compile at LLVM
-    level 0, unless the environment chose the level."""
+    level 0, unless the environment chose another level."""
     if not _suite_turns_optimisations_off():
         pytest.skip("the environment chose the optimisation level")
     assert jax.config.values["jax_disable_most_optimizations"] is True
-    assert os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1"
 
 
 @pytest.mark.optimized
