@@ -62,6 +62,15 @@ def light_problem(size: int = 32):
     return params, objective
 
 
+def light_fit_problem(size: int = 32, value: float = 0.1):
+    """`(params, objective, y_true)`: `light_problem(size)` with its target rendered at
+    `y_true`, every free value `value`."""
+    params, objective = light_problem(size)
+    y_true = np.full(params.size, value)
+    target = ft.render_views(objective, y_true)[0][..., :3]
+    return params, objective.with_targets([target]), y_true
+
+
 def check_grads_in_groups(f, args, groups, *, atol, rtol, eps):
     """`check_grads(order=1, modes=("fwd", "rev"))` of `f` restricted to each group of
     argument indices in turn (the other arguments held at `args`), every group through one

@@ -19,15 +19,12 @@ import pytest
 import fitting as ft
 from diffrast import _interrupt
 from fitting import driver
-from helpers import light_problem
+from helpers import light_fit_problem
 
 
 @pytest.fixture(scope="module")
 def problem():
-    params, objective = light_problem()
-    y_true = np.full(params.size, 0.1)
-    target = ft.render_views(objective, y_true)[0][..., :3]
-    return params, objective.with_targets([target]), y_true
+    return light_fit_problem()
 
 
 def _fit(objective, params, **kw):

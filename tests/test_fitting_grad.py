@@ -11,7 +11,7 @@ from jax.test_util import check_grads
 
 import diffrast as dr
 import fitting as ft
-from helpers import light_problem, params_for
+from helpers import light_fit_problem, params_for
 from diffrast import scene_file as sf
 
 
@@ -68,9 +68,8 @@ def test_lsq_fn_has_the_same_linearisation(tiny):
 
 @pytest.fixture(scope="module")
 def light():
-    params, objective = light_problem(8)
-    target = ft.render_views(objective, np.full(params.size, 0.1))[0][..., :3]
-    return objective.with_targets([target]), jnp.full(params.size, 0.05)
+    params, objective, _ = light_fit_problem(8)
+    return objective, jnp.full(params.size, 0.05)
 
 
 def test_linearising_lsq_fn_binds_its_jacobian_whole(light):
