@@ -80,14 +80,6 @@ def startup_benchmarks(log=print) -> dict:
     return res
 
 
-_PHASES = {  # JAX's monitoring events -> the JSON line's keys (seconds, summed)
-    "/jax/core/compile/jaxpr_trace_duration": "trace_s",
-    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
-    "/jax/core/compile/backend_compile_duration": "backend_compile_s",
-    "/jax/compilation_cache/cache_retrieval_time_sec": "cache_retrieval_s",
-}
-
-
 def _pose_fit_once() -> None:
     """One pose fit as in `benchmarks.fits` (the `--fit` case), in this process, with the
     persistent cache on; prints one JSON line: its time, result, and where the fit's time
@@ -101,11 +93,17 @@ def _pose_fit_once() -> None:
     from .fits import pose_problem, run_pose_fit
     from .harness import COMPILE_EVENT, jax_events
 
+    phase_of = {  # JAX's monitoring events -> the JSON line's keys (seconds, summed)
+        "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+        COMPILE_EVENT: "backend_compile_s",
+        "/jax/compilation_cache/cache_retrieval_time_sec": "cache_retrieval_s",
+    }
     problem = pose_problem(128)
     t1 = time.perf_counter()
     with jax_events() as events:
         result, deg, dist = run_pose_fit(problem)
-    phases = {key: sum(d for e, _, d in events if e == event) for event, key in _PHASES.items()}
+    phases = {key: sum(d for e, _, d in events if e == event) for event, key in phase_of.items()}
     phases["programs"] = sum(e == COMPILE_EVENT for e, _, _ in events)
     print(json.dumps({"reported_s": time.perf_counter() - t1, **phases,
                       "process_s": time.perf_counter() - t0, "steps": int(result.steps),
