@@ -59,8 +59,6 @@ if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAG).strip()
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")  # read when jax is imported
-# Level 0 unless the environment chose (xdist workers inherit the controller's choice).
-NO_LLVM_OPTIMISATIONS = os.environ.get("JAX_DISABLE_MOST_OPTIMIZATIONS") == "1"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -214,16 +214,11 @@ def test_default_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     assert dr.compile_cache.default_cache_dir() == expected
 
 
-def _suite_turns_optimisations_off() -> bool:
-    import conftest
-
-    return conftest.NO_LLVM_OPTIMISATIONS
-
-
 def test_the_suite_compiles_without_llvm_optimisations():
-    """tests/conftest.py: the suite's programs (and its subprocesses') compile at LLVM
-    level 0, unless the environment chose another level."""
-    if not _suite_turns_optimisations_off():
+    """tests/conftest.py: the suite's programs (and its subprocesses', xdist workers
+    included, which inherit the variable) compile at LLVM level 0, unless the environment
+    chose another level. The variable counts only if set before jax was imported."""
+    if os.environ.get("JAX_DISABLE_MOST_OPTIMIZATIONS") != "1":
         pytest.skip("the environment chose the optimisation level")
     assert jax.config.values["jax_disable_most_optimizations"] is True
 
