@@ -16,7 +16,8 @@ inherits both. Measured on this 2-core machine (`python -m benchmarks.compile_co
 benchmarks/analysis.md): the classic emitters take 35–48 % less compile CPU time per render
 program, and level 0 takes 2.7–3.0× less again (1.8 s CPU instead of 4.9–5.5 s for a
 render's gradient, 16²–64²), while the programs run 1.8–3.5× slower. The whole suite from an
-empty cache: 10 min 40 s → 7 min 48 s; with a warm cache 3 min 50 s → 4 min 15 s (analysis,
+empty cache: 10 min 40 s → 7 min 48 s; with a warm cache 3 min 50 s → 4 min 15 s; paired an
+hour later on a slower machine, 13 min 55 s → 8 min 7 s and 5 min 4 s → 5 min 25 s (analysis,
 "eighth look"). Tests that run their programs long enough for the optimised code to pay for
 its compile (real-photo fits, long sweeps) are marked `optimized`: they and their
 subprocesses compile with LLVM's optimisations (`optimized_programs`). The library itself
