@@ -67,8 +67,8 @@ def test_recovers_lights_from_its_own_renders(specular):
     else:
         assert float(fit.material.ks) == 0.0
     assert float(fit.rms) < 1e-9
-    np.testing.assert_allclose(fit.render(2), images[2] * np.asarray(fit.gbuffer.covered)[..., None],
-                               atol=1e-9)
+    covered = np.asarray(fit.gbuffer.covered)[..., None]
+    np.testing.assert_allclose(fit.render(2), images[2] * covered, atol=1e-9)
 
 
 def test_pixel_albedo_is_recovered_by_alternation():
